@@ -1,0 +1,219 @@
+"""Configuration: frozen dataclasses loaded from TOML and passed down explicitly.
+
+One file configures a recording (``[session]``, ``[daq]``, ``[[channels]]``, ``[gps]``,
+``[recorder]``, ``[simulation]``); ``logger/default.toml`` documents every field with the
+thesis's measurement chain as the example. Unknown fields and wrong types are refused with the
+field's dotted path in the message (:class:`logger.ConfigError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import ConfigError
+
+#: NI 9233 valid rates: 100 kS/s ÷ 2, 3 and 50 kS/s ÷ 2…25 (NI KB "Valid Sampling Rates for the
+#: NI 9233, NI 9234, and NI 9237"; domain-facts.md §1).
+NI9233_RATES_HZ: tuple[float, ...] = tuple(
+    sorted({100_000.0 / 2, 100_000.0 / 3} | {50_000.0 / n for n in range(2, 26)})
+)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    label: str = ""
+    route: str = "București Nord – Constanța"
+    vehicle: str = "series 21-76 passenger car, Y32 R bogies"
+    operator: str = ""
+    notes: str = ""
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """One accelerometer channel. Sensitivity is per sensor, from its calibration chart."""
+
+    name: str = "carbody_mid_z"
+    physical_channel: str = "cDAQ1Mod1/ai0"
+    sensor_model: str = "Brüel & Kjær 4514"
+    sensor_serial: str = ""
+    # Nominal B&K 4514 value (unconfirmed, domain-facts.md §1): replace with the chart's value.
+    sensitivity_mv_per_ms2: float = 10.0
+    calibration_date: str = ""
+    iepe_current_a: float = 0.002
+    coupling: str = "AC"
+    range_ms2: float = 490.0  # ±5 V at 10 mV/(m/s²) is ±500 m/s²; keep inside the 9233's range
+
+
+@dataclass(frozen=True)
+class DaqConfig:
+    address: str = ""  # "" = local NI-DAQmx driver; "grpc://HOST:PORT" = NI gRPC Device Server
+    device: str = "cDAQ1Mod1"
+    chassis_model: str = "NI cDAQ-9171"
+    module_model: str = "NI 9233"
+    sample_rate_hz: float = 2000.0
+    buffer_seconds: float = 10.0
+    block_seconds: float = 0.1
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    port: str = ""  # e.g. /dev/serial/by-id/usb-u-blox_AG_-_www.u-blox.com_u-blox_GNSS_receiver-if00
+    baud: int = 9600
+    rate_hz: int = 1
+    model: str = "TOPGNSS GN-803G (u-blox UBX-M8030)"
+    max_speed_age_s: float = 3.0  # older than this, a sample's speed is unknown
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    out_dir: str = "recordings"
+    part_minutes: float = 10.0
+    # A chunk is finalised and fsynced at least this often (seconds of data): what a crash loses.
+    flush_seconds: float = 1.0
+    min_free_bytes: int = 200_000_000
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    seed: int = 1
+    start_utc: str = "2024-06-14T06:30:00Z"  # departure time of the simulated train
+    bounce_hz: float = 1.75  # measured on the 21-76 car (thesis §8.2.3)
+    bending_hz: float = 8.45
+    bounce_damping: float = 0.12
+    bending_damping: float = 0.02
+    gps_latency_s: float = 0.12  # receive time minus GPS UTC of the epoch's first sentence
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    session: SessionConfig = field(default_factory=SessionConfig)
+    daq: DaqConfig = field(default_factory=DaqConfig)
+    channels: tuple[ChannelConfig, ...] = (ChannelConfig(),)
+    gps: GpsConfig = field(default_factory=GpsConfig)
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def from_mapping(cls, data: Any, where: str = ""):
+    """Build the frozen dataclass ``cls`` from a TOML mapping, checking names and types."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'configuration'}: expected a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{_join(where, unknown[0])}: unknown field (known: {', '.join(sorted(names))})")
+    kwargs = {k: _convert(hints[k], v, _join(where, k)) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def _convert(tp, value, where):
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return from_mapping(tp, value, where)
+    if origin is tuple:
+        (item,) = {a for a in typing.get_args(tp) if a is not Ellipsis}
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected an array, got {type(value).__name__}")
+        return tuple(_convert(item, v, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            try:
+                return _convert(arg, value, where)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{where}: wrong type {type(value).__name__}")
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported type {tp}")  # pragma: no cover - schema bug
+
+
+def load_config(path: str | Path | None) -> tuple[RecordingConfig, bytes]:
+    """Load a recording configuration; returns it and the file's bytes (attached to parts).
+
+    ``None`` gives the defaults (and the bytes of the documented default file).
+    """
+    if path is None:
+        raw = (Path(__file__).with_name("default.toml")).read_bytes()
+    else:
+        p = Path(path)
+        try:
+            raw = p.read_bytes()
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read configuration ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path or 'default.toml'}: not valid TOML ({exc})") from None
+    cfg = from_mapping(RecordingConfig, data)
+    validate(cfg)
+    return cfg, raw
+
+
+def validate(cfg: RecordingConfig) -> None:
+    """Checks that need no hardware; the NI source adds device checks at open time."""
+    if not cfg.channels:
+        raise ConfigError("channels: at least one channel is needed")
+    if len(cfg.channels) > 4 and cfg.daq.module_model == "NI 9233":
+        raise ConfigError(f"channels: {len(cfg.channels)} channels configured, an NI 9233 has 4")
+    names = [c.name for c in cfg.channels]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"channels: duplicate channel names {names}")
+    for i, ch in enumerate(cfg.channels):
+        if not ch.name or not all(c.isalnum() or c in "_-" for c in ch.name):
+            raise ConfigError(f"channels[{i}].name: {ch.name!r} must be letters, digits, _ or -")
+        if not ch.sensitivity_mv_per_ms2 > 0:
+            raise ConfigError(f"channels[{i}].sensitivity_mv_per_ms2: must be > 0, got {ch.sensitivity_mv_per_ms2}")
+        if not 0 <= ch.iepe_current_a <= 0.01:
+            raise ConfigError(f"channels[{i}].iepe_current_a: {ch.iepe_current_a} A is not an IEPE current")
+        if not ch.range_ms2 > 0:
+            raise ConfigError(f"channels[{i}].range_ms2: must be > 0, got {ch.range_ms2}")
+    if not cfg.daq.sample_rate_hz > 0:
+        raise ConfigError(f"daq.sample_rate_hz: must be > 0, got {cfg.daq.sample_rate_hz}")
+    if not 0 < cfg.daq.block_seconds <= 1.0:
+        raise ConfigError(f"daq.block_seconds: must be in (0, 1], got {cfg.daq.block_seconds}")
+    if not cfg.recorder.part_minutes > 0:
+        raise ConfigError(f"recorder.part_minutes: must be > 0, got {cfg.recorder.part_minutes}")
+    if not 0 < cfg.recorder.flush_seconds <= 1.0:
+        raise ConfigError(f"recorder.flush_seconds: must be in (0, 1], got {cfg.recorder.flush_seconds}")
+    if cfg.gps.rate_hz not in (1, 5, 10):
+        raise ConfigError(f"gps.rate_hz: must be 1, 5 or 10, got {cfg.gps.rate_hz}")
+    if not cfg.gps.max_speed_age_s > 0:
+        raise ConfigError(f"gps.max_speed_age_s: must be > 0, got {cfg.gps.max_speed_age_s}")
+
+
+def check_ni9233_rate(rate_hz: float) -> None:
+    """Refuse a rate the NI 9233 would coerce: the user should ask for what they get."""
+    if not any(abs(rate_hz - r) < 1e-6 * r for r in NI9233_RATES_HZ):
+        near = min(NI9233_RATES_HZ, key=lambda r: abs(r - rate_hz))
+        raise ConfigError(
+            f"daq.sample_rate_hz: {rate_hz:g} S/s is not an NI 9233 rate "
+            f"(valid: 50 kS/s ÷ 2…25 and 100 kS/s ÷ 2, 3; nearest {near:.6g} S/s)"
+        )
