@@ -68,6 +68,9 @@ class GpsConfig:
     rate_hz: int = 1
     model: str = "TOPGNSS GN-803G (u-blox UBX-M8030)"
     max_speed_age_s: float = 3.0  # older than this, a sample's speed is unknown
+    # Time from the GPS epoch to the arrival of its first sentence at the host. Unconfirmed for
+    # the GN-803G (u-blox M8 over USB: tens of ms); used to map GPS UTC onto the host clock.
+    output_latency_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,7 @@ class RecorderConfig:
     out_dir: str = "recordings"
     part_minutes: float = 10.0
     # A chunk is finalised and fsynced at least this often (seconds of data): what a crash loses.
-    flush_seconds: float = 1.0
+    flush_seconds: float = 0.5
     min_free_bytes: int = 200_000_000
 
 
@@ -83,11 +86,16 @@ class RecorderConfig:
 class SimulationConfig:
     seed: int = 1
     start_utc: str = "2024-06-14T06:30:00Z"  # departure time of the simulated train
+    # "model": the vehicle model's response to a random track (processing.model); "two-resonance":
+    # the simple shaping below (bounce_hz ... bending_damping apply to it only).
+    waveform: str = "model"
+    vehicle_params: str = "series_21_76"  # built-in parameter set name or a TOML path
+    track: str = "ORE_B176_low"
     bounce_hz: float = 1.75  # measured on the 21-76 car (thesis §8.2.3)
     bending_hz: float = 8.45
     bounce_damping: float = 0.12
     bending_damping: float = 0.02
-    gps_latency_s: float = 0.12  # receive time minus GPS UTC of the epoch's first sentence
+    gps_latency_s: float = 0.1  # arrival of an epoch's first sentence after its GPS UTC
 
 
 @dataclass(frozen=True)
@@ -205,6 +213,8 @@ def validate(cfg: RecordingConfig) -> None:
         raise ConfigError(f"recorder.flush_seconds: must be in (0, 1], got {cfg.recorder.flush_seconds}")
     if cfg.gps.rate_hz not in (1, 5, 10):
         raise ConfigError(f"gps.rate_hz: must be 1, 5 or 10, got {cfg.gps.rate_hz}")
+    if cfg.simulation.waveform not in ("model", "two-resonance"):
+        raise ConfigError(f"simulation.waveform: must be \"model\" or \"two-resonance\", got {cfg.simulation.waveform!r}")
     if not cfg.gps.max_speed_age_s > 0:
         raise ConfigError(f"gps.max_speed_age_s: must be > 0, got {cfg.gps.max_speed_age_s}")
 

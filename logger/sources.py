@@ -8,7 +8,7 @@ The callback side only copies and queues; the recorder's writer thread does ever
 Items:
 
 - :class:`AccelBlock` — a block of samples of all channels of one acquisition task.
-- :class:`SourceEvent` — a fault or state change of a source (gap, overflow, unplug, ...).
+- ``gps.events.SourceEvent`` — a fault or state change of a source (gap, overflow, unplug, ...).
 - ``gps.nmea.RawLine`` — one NMEA line as received, with its host receive time.
 """
 
@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
+
+from gps.events import EVENT_KINDS, SourceEvent  # noqa: F401  (re-exported)
 
 Sink = Callable[[object], None]
 
@@ -41,43 +43,6 @@ class AccelBlock:
     @property
     def n_samples(self) -> int:
         return int(self.samples.shape[1])
-
-
-#: Event kinds, shared with the recording format (``logger.format.EventKind`` names).
-EVENT_KINDS = (
-    "START",
-    "STOP",
-    "GAP",
-    "OVERFLOW",
-    "GPS_LOST",
-    "GPS_REGAINED",
-    "GPS_MISSING",
-    "RECONNECT",
-    "DEVICE_LOST",
-    "DEVICE_REGAINED",
-    "ROTATION",
-    "WARNING",
-    "ERROR",
-)
-
-
-@dataclass(frozen=True)
-class SourceEvent:
-    """A fault or state change, recorded as data. ``kind`` is one of :data:`EVENT_KINDS`.
-
-    For a GAP, ``sample_index`` is the first lost sample and ``lost_samples`` the exact count.
-    """
-
-    kind: str
-    time_ns: int
-    message: str = ""
-    sample_index: int = 0
-    lost_samples: int = 0
-    source: str = ""
-
-    def __post_init__(self):
-        if self.kind not in EVENT_KINDS:
-            raise ValueError(f"unknown event kind {self.kind!r}")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,201 @@
+"""``carbody record`` and ``carbody info``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+from . import ConfigError
+from . import format as fmt
+from .config import RecordingConfig, load_config
+from .reader import Recording
+
+log = logging.getLogger(__name__)
+
+#: ``processing`` injects the vehicle model's waveform here (logger must not import it).
+WaveformFactory = Callable[[RecordingConfig], object]
+
+
+def register(subparsers, waveform_factory: WaveformFactory | None = None) -> None:
+    p = subparsers.add_parser("record", help="record a session (simulated train, NI-DAQmx, or NI gRPC)",
+                              description="Record acceleration tagged with GPS speed into a session folder of MCAP parts.")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--simulate", action="store_true", help="simulated train: acceleration and GPS, no hardware")
+    src.add_argument("--daq", metavar="ADDRESS", help="'local' (NI-DAQmx driver) or grpc://HOST:PORT (NI gRPC Device Server)")
+    p.add_argument("--config", metavar="FILE", help="TOML configuration (default: logger/default.toml)")
+    p.add_argument("--out", metavar="SESSION_DIR", help="session folder to create (refused if it exists)")
+    p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this many seconds of samples")
+    p.add_argument("--fast", action="store_true", help="with --simulate: as fast as possible, simulated timestamps")
+    p.add_argument("--seed", type=int, help="with --simulate: random seed (overrides simulation.seed)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="sample rate (overrides daq.sample_rate_hz)")
+    p.add_argument("--gps-port", metavar="PORT", help="GPS serial port (overrides gps.port)")
+    p.add_argument("--gps-rate", type=int, choices=(1, 5, 10), help="GPS update rate in Hz (overrides gps.rate_hz)")
+    p.add_argument("--label", help="session label (overrides session.label)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=lambda a: cmd_record(a, waveform_factory))
+
+    p = subparsers.add_parser("info", help="what a part or session contains", description="Summarise a part or a session folder.")
+    p.add_argument("path", metavar="PATH", help="a part (.mcap) or a session folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_info)
+
+
+def _overrides(cfg: RecordingConfig, args) -> RecordingConfig:
+    if args.seed is not None:
+        cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, seed=args.seed))
+    if args.rate is not None:
+        cfg = dataclasses.replace(cfg, daq=dataclasses.replace(cfg.daq, sample_rate_hz=args.rate))
+    if args.gps_port is not None:
+        cfg = dataclasses.replace(cfg, gps=dataclasses.replace(cfg.gps, port=args.gps_port))
+    if args.gps_rate is not None:
+        cfg = dataclasses.replace(cfg, gps=dataclasses.replace(cfg.gps, rate_hz=args.gps_rate))
+    if args.label is not None:
+        cfg = dataclasses.replace(cfg, session=dataclasses.replace(cfg.session, label=args.label))
+    from .config import validate
+
+    validate(cfg)
+    return cfg
+
+
+def _status_printer(stream=sys.stderr) -> Callable:
+    tty = stream.isatty()
+    last = [0.0]
+
+    def show(s) -> None:
+        speed = f"{s.speed_kmh:6.1f} km/h" if s.speed_kmh is not None else "  no fix   "
+        rms = f"{s.rms_1s:.3f}" if s.rms_1s is not None else "-"
+        line = (f"{s.elapsed_s:7.0f} s wall | {s.data_s:7.0f} s data | {s.samples} samples @ {s.sample_rate_hz:g} S/s | "
+                f"lost {s.lost_samples} | {speed} | rms {rms} m/s² | {s.part} | {s.free_bytes / 1e9:.1f} GB free")
+        if tty:
+            stream.write("\r" + line[:200])
+            stream.flush()
+        elif s.elapsed_s - last[0] >= 10:
+            last[0] = s.elapsed_s
+            stream.write(line + "\n")
+
+    return show
+
+
+def build_sources(cfg: RecordingConfig, args, waveform_factory: WaveformFactory | None):
+    """The acceleration and GPS sources for a recording, and recorder options."""
+    from .simulate import SimulatedTrain
+
+    if args.simulate or not args.daq:
+        if not args.simulate:
+            raise ConfigError("record: say where the samples come from: --simulate or --daq local|grpc://HOST:PORT")
+        waveform = waveform_factory(cfg) if waveform_factory else None
+        train = SimulatedTrain(cfg, fast=args.fast, waveform=waveform)
+        extra = {fmt.META_SIMULATION: {"fast": str(args.fast).lower(), "seed": str(cfg.simulation.seed),
+                                       "start_utc": cfg.simulation.start_utc, **dict(train.waveform.describe())}}
+        opts = dict(clock=train.clock, extra_metadata=extra)
+        if args.fast:
+            opts.update(queue_maxsize=512, fsync_interval_s=1.0)
+        return train, train.gps_source(), opts
+    from .nidaq import NidaqSource  # the only module that imports nidaqmx, lazily
+
+    address = "" if args.daq == "local" else args.daq
+    accel = NidaqSource(cfg, address=address)
+    gps = None
+    if cfg.gps.port:
+        from gps.serial_source import SerialReceiver
+
+        gps = SerialReceiver(cfg.gps.port, cfg.gps.baud, rate_hz=cfg.gps.rate_hz)
+    return accel, gps, {}
+
+
+def default_session_dir(cfg: RecordingConfig) -> Path:
+    return Path(cfg.recorder.out_dir) / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+
+
+def cmd_record(args, waveform_factory: WaveformFactory | None = None) -> int:
+    from .recorder import Recorder
+
+    cfg, raw = load_config(args.config)
+    cfg = _overrides(cfg, args)
+    if args.fast and not args.simulate:
+        raise ConfigError("record: --fast only applies to --simulate")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"record: --duration must be > 0, got {args.duration:g}")
+    out = Path(args.out) if args.out else default_session_dir(cfg)
+    accel, gps, opts = build_sources(cfg, args, waveform_factory)
+    status = None if args.quiet else _status_printer()
+    rec = Recorder(cfg, out, accel, gps, config_bytes=raw, status=status, **opts)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        closing = rec.run(duration_s=args.duration, stop_event=stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if status is not None and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    print(f"{out}: {closing['exit_status']} ({closing['reason']}); {closing['parts']} part(s), "
+          f"{closing['samples_per_channel']} samples per channel, {closing['lost_samples']} lost, "
+          f"{closing['valid_fixes']}/{closing['fixes']} valid fixes")
+    return 0 if closing["exit_status"] in ("success", "abort") else 1
+
+
+def summarise(rec: Recording) -> dict:
+    """What `carbody info --json` prints (documented in docs/recording-format.md)."""
+    channels = []
+    for name in rec.channels:
+        samples, first, end, rate = 0, None, None, 0.0
+        for b in rec.blocks(name):
+            samples += len(b.samples)
+            first = b.first_sample_index if first is None else first
+            end = b.first_sample_index + len(b.samples)
+            rate = b.sample_rate_hz
+        lost = sum(e.lost_samples for e in rec.gaps())
+        channels.append({
+            "name": name, "topic": fmt.accel_topic(name), "sample_rate_hz": rate, "samples": samples,
+            "lost_samples": lost, "duration_s": samples / rate if rate else 0.0,
+            "first_sample_index": first if first is not None else 0, "end_sample_index": end if end is not None else 0,
+            "sensor": rec.channel_metadata(name).get("sensor_model", ""),
+        })
+    closing = rec.closing
+    return {
+        "path": str(rec.path),
+        "session_id": rec.session.get("session_id", ""),
+        "label": rec.session.get("label", ""),
+        "duration_s": max((c["duration_s"] for c in channels), default=0.0),
+        "channels": channels,
+        "gps": {"fixes": len(rec.fixes), "valid_fixes": sum(f.valid for f in rec.fixes),
+                "with_speed": sum(f.valid and f.speed_known for f in rec.fixes),
+                "nmea_sentences": rec.message_count(fmt.TOPIC_NMEA)},
+        "events": {k: sum(e.kind == k for e in rec.events) for k in sorted({e.kind for e in rec.events})},
+        "recovered": rec.recovered,
+        "exit_status": closing.get("exit_status") if closing else None,
+        "reason": closing.get("reason") if closing else None,
+        "parts": [{"path": str(p.path), "recovered": p.recovered, "closed": p.closing is not None,
+                   "exit_status": (p.closing or {}).get("exit_status")} for p in rec.parts],
+    }
+
+
+def cmd_info(args) -> int:
+    info = summarise(Recording(args.path))
+    if args.json:
+        print(json.dumps(info, indent=2, ensure_ascii=False))
+        return 0
+    print(f"{info['path']}  session {info['session_id']}  {info['label']}")
+    print(f"  {len(info['parts'])} part(s), {info['duration_s']:.1f} s of acceleration"
+          f"{'  (recovered: at least one part was cut short)' if info['recovered'] else ''}"
+          f"  exit: {info['exit_status'] or 'unknown (not closed)'}")
+    for c in info["channels"]:
+        print(f"  {c['topic']:<24} {c['sample_rate_hz']:>8g} S/s  {c['samples']:>10} samples  {c['lost_samples']} lost  {c['sensor']}")
+    g = info["gps"]
+    print(f"  GPS: {g['fixes']} fixes, {g['valid_fixes']} valid, {g['with_speed']} with speed, {g['nmea_sentences']} NMEA lines")
+    if info["events"]:
+        print("  events: " + ", ".join(f"{k} {v}" for k, v in info["events"].items()))
+    return 0

@@ -1,0 +1,248 @@
+"""Reading recordings: a part, or a session folder of parts, finished or cut short.
+
+Parts are read with mcap's streaming reader, record by record, so a part without summary or
+footer (killed recorder, power cut) yields every message of every complete chunk before the cut;
+such a part is reported ``recovered``. Nothing here loads a whole session into memory: the
+acceleration is iterated block by block.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from . import RecordingError
+from . import format as fmt
+
+log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class PartInfo:
+    path: Path
+    recovered: bool = False  # read without summary/footer (cut short)
+    error: str = ""  # why reading stopped early, when recovered
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    message_counts: dict[str, int] = field(default_factory=dict)
+    config: bytes = b""
+
+    @property
+    def session(self) -> dict[str, str]:
+        return self.metadata.get(fmt.META_SESSION, {})
+
+    @property
+    def closing(self) -> dict[str, str] | None:
+        return self.metadata.get(fmt.META_CLOSING)
+
+
+@dataclass(frozen=True)
+class BlockRecord:
+    """One /accel block as read: samples as float32 m/s²."""
+
+    channel: str
+    log_time_ns: int
+    first_sample_time_ns: int
+    first_sample_index: int
+    sample_rate_hz: float
+    samples: np.ndarray
+    speed_valid: bool
+    speed_mps: float
+    speed_age_s: float
+
+
+@dataclass(frozen=True)
+class FixRecord:
+    log_time_ns: int
+    gps_time_ns: int
+    receive_time_ns: int
+    valid: bool
+    speed_known: bool
+    speed_mps: float
+    course_deg: float | None
+    source: str
+    quality: int
+    satellites: int
+    hdop: float
+    epoch_receive_time_ns: int
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    time_ns: int
+    kind: str
+    message: str
+    source: str
+    sample_index: int
+    lost_samples: int
+
+
+def part_paths(path: str | Path) -> list[Path]:
+    """The parts of a recording: a part file itself, or the part-NNNN.mcap files of a folder."""
+    p = Path(path)
+    if p.is_dir():
+        parts = sorted((q for q in p.iterdir() if fmt.PART_RE.match(q.name)), key=lambda q: int(fmt.PART_RE.match(q.name)[1]))
+        if not parts:
+            raise RecordingError(f"{p}: no recording here (no part-NNNN.mcap files)")
+        return parts
+    if not p.exists():
+        raise RecordingError(f"{p}: no such file or folder")
+    return [p]
+
+
+def _check_file(p: Path) -> None:
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise RecordingError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if not head:
+        raise RecordingError(f"{p}: empty file, not a recording")
+    if head != MCAP_MAGIC[: len(head)] or len(head) < len(MCAP_MAGIC):
+        raise RecordingError(f"{p}: not an MCAP file")
+
+
+def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
+              prefix: str | None = None) -> Iterator[tuple[str, Message]]:
+    """Yield (topic, message) of one part in file order; fills ``info`` as it goes.
+
+    Stops quietly at a cut (recording killed): ``info.recovered`` says so.
+    """
+    _check_file(path)
+    info = info if info is not None else PartInfo(path)
+    channels: dict[int, str] = {}
+    complete = False
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Message):
+                    topic = channels.get(rec.channel_id)
+                    if topic is None:
+                        continue
+                    info.message_counts[topic] = info.message_counts.get(topic, 0) + 1
+                    if (topics is None and prefix is None) or (topics and topic in topics) or (prefix and topic.startswith(prefix)):
+                        yield topic, rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Metadata):
+                    info.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    if rec.name == fmt.ATTACHMENT_CONFIG:
+                        info.config = bytes(rec.data)
+                elif isinstance(rec, Footer):
+                    complete = True
+        except (McapError, struct.error, EOFError, ValueError) as exc:
+            # A cut mid-record, or garbage after the last complete chunk.
+            info.error = f"{type(exc).__name__}: {exc}"
+        except Exception as exc:  # zstd errors and the like on a damaged chunk
+            info.error = f"{type(exc).__name__}: {exc}"
+    info.recovered = not complete or bool(info.error)
+    if fmt.META_SESSION not in info.metadata:
+        raise RecordingError(f"{path}: not a carbody recording (no {fmt.META_SESSION} metadata)"
+                             + (f"; reading stopped: {info.error}" if info.error else ""))
+
+
+def decode_block(topic: str, msg: Message) -> BlockRecord:
+    m = fmt.AccelBlock.FromString(msg.data)
+    return BlockRecord(
+        channel=topic[len(fmt.ACCEL_TOPIC_PREFIX):], log_time_ns=msg.log_time, first_sample_time_ns=m.first_sample_time_ns,
+        first_sample_index=m.first_sample_index, sample_rate_hz=m.sample_rate_hz, samples=fmt.unpack_samples(m.samples),
+        speed_valid=m.speed.valid, speed_mps=m.speed.speed_mps, speed_age_s=m.speed.age_s)
+
+
+def decode_fix(msg: Message) -> FixRecord:
+    m = fmt.GpsVelocity.FromString(msg.data)
+    return FixRecord(msg.log_time, m.gps_time_ns, m.receive_time_ns, m.valid, m.speed_known, m.speed_mps,
+                     m.course_deg if m.course_known else None, m.source, m.quality, m.satellites, m.hdop,
+                     m.epoch_receive_time_ns or m.receive_time_ns)
+
+
+def decode_event(msg: Message) -> EventRecord:
+    m = fmt.LoggerEvent.FromString(msg.data)
+    return EventRecord(m.time_ns, fmt.event_kind_name(m.kind), m.message, m.source, m.sample_index, m.lost_samples)
+
+
+class Recording:
+    """A part or a session. Construction scans every part once (GPS, events, metadata);
+    acceleration is streamed on demand by :meth:`blocks`."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.parts: list[PartInfo] = []
+        self.fixes: list[FixRecord] = []
+        self.events: list[EventRecord] = []
+        small = {fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT}
+        for p in part_paths(path):
+            info = PartInfo(p)
+            for topic, msg in iter_part(p, info, topics=small):
+                if topic == fmt.TOPIC_VELOCITY:
+                    self.fixes.append(decode_fix(msg))
+                else:
+                    self.events.append(decode_event(msg))
+            self.parts.append(info)
+        ids = {pi.session.get("session_id") for pi in self.parts}
+        if len(ids) > 1:
+            raise RecordingError(f"{self.path}: parts of different sessions mixed in one folder ({', '.join(sorted(map(str, ids)))})")
+        self.fixes.sort(key=lambda r: r.receive_time_ns)
+
+    @property
+    def session(self) -> dict[str, str]:
+        return self.parts[0].session
+
+    @property
+    def recovered(self) -> bool:
+        return any(p.recovered for p in self.parts)
+
+    @property
+    def closing(self) -> dict[str, str] | None:
+        return self.parts[-1].closing
+
+    @property
+    def config(self) -> dict:
+        try:
+            return json.loads(self.session.get("config_json", "{}"))
+        except json.JSONDecodeError:
+            return {}
+
+    @property
+    def channels(self) -> list[str]:
+        names = [c for c in self.session.get("channels", "").split(",") if c]
+        return names
+
+    def channel_metadata(self, channel: str) -> dict[str, str]:
+        return self.parts[0].metadata.get(fmt.META_CHANNEL_PREFIX + channel, {})
+
+    def message_count(self, topic: str) -> int:
+        return sum(p.message_counts.get(topic, 0) for p in self.parts)
+
+    def blocks(self, channel: str) -> Iterator[BlockRecord]:
+        """The blocks of one channel in sample order, across parts."""
+        topic = fmt.accel_topic(channel)
+        for p in self.parts:
+            for t, msg in iter_part(p.path, PartInfo(p.path), topics={topic}):
+                yield decode_block(t, msg)
+
+    def gaps(self) -> list[EventRecord]:
+        return [e for e in self.events if e.kind == "GAP"]
+
+
+def load_channel(recording: Recording, channel: str) -> tuple[np.ndarray, np.ndarray]:
+    """All samples of one channel with their sample indices (for tests and small recordings)."""
+    idx, data = [], []
+    for b in recording.blocks(channel):
+        idx.append(np.arange(b.first_sample_index, b.first_sample_index + len(b.samples), dtype=np.int64))
+        data.append(b.samples)
+    if not data:
+        return np.zeros(0, np.int64), np.zeros(0, np.float32)
+    return np.concatenate(idx), np.concatenate(data)

@@ -1,0 +1,560 @@
+"""The crash-safe recorder: sources → queue → one writer thread → MCAP parts.
+
+Sources hand items to a queue from their own threads or driver callbacks; :meth:`Recorder.run`
+is the single writer: it tags acceleration with the latest valid GPS speed, encodes, writes, and
+finalises a chunk at least every ``recorder.flush_seconds`` of data (and of wall time), so a
+``kill -9`` or power cut loses at most that much. Faults are events in the recording; the
+recording goes on, or ends cleanly with the reason in the closing record.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import json
+import logging
+import os
+import queue
+import shutil
+import socket
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+from gps.events import SourceEvent
+from gps.fix import FixAssembler
+from gps.nmea import NmeaRejected, RawLine, parse_sentence
+
+from . import RecordingError
+from . import format as fmt
+from .config import RecordingConfig
+from .sources import AccelBlock, AccelSource, ChannelDescriptor
+
+log = logging.getLogger(__name__)
+
+SOFTWARE_VERSION = "carbody 0.1.0"
+
+
+def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
+    return {str(k): v if isinstance(v, str) else json.dumps(v, default=str) for k, v in mapping.items()}
+
+
+class PartWriter:
+    """One MCAP part. Created exclusively (never overwrites), metadata first, then messages.
+
+    ``flush_due`` finalises the chunk in progress and fsyncs: the only data a crash can lose is
+    the chunk still in memory.
+    """
+
+    def __init__(self, path: Path, topics: list[str], header: Mapping[str, Mapping[str, str]], config_bytes: bytes):
+        self.path = path
+        self._file = open(path, "xb")  # "x": an existing part is never overwritten
+        # The chunk size only bounds memory: chunks are normally closed by time (flush()).
+        self._writer = Writer(self._file, chunk_size=8 * 1024 * 1024, compression=CompressionType.ZSTD)
+        self._writer.start(profile=fmt.PROFILE, library=SOFTWARE_VERSION)
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[int, int] = {}
+        schema_ids: dict[str, int] = {}
+        for topic in topics:
+            cls = fmt.message_class(topic)
+            name = cls.DESCRIPTOR.full_name
+            if name not in schema_ids:
+                schema_ids[name] = register_schema(self._writer, cls)
+            cid = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_ids[name])
+            self._channel_ids[topic] = cid
+            self._sequence[cid] = 0
+        for name, data in header.items():
+            self._writer.add_metadata(name, dict(data))
+        if config_bytes:
+            now = time.time_ns()
+            self._writer.add_attachment(now, now, fmt.ATTACHMENT_CONFIG, "application/toml", config_bytes)
+        self.bytes_written = 0
+        self.sync()
+
+    def write(self, topic: str, log_time_ns: int, publish_time_ns: int, data: bytes) -> None:
+        cid = self._channel_ids[topic]
+        seq = self._sequence[cid]
+        self._sequence[cid] = seq + 1
+        self._writer.add_message(cid, log_time=int(log_time_ns), data=data, publish_time=int(publish_time_ns), sequence=seq)
+        self.bytes_written += len(data)
+
+    def flush(self) -> None:
+        """Finalise the chunk in progress and hand it to the OS (survives kill -9)."""
+        self._writer.flush()
+
+    def sync(self) -> None:
+        """flush() and fsync (survives a power cut)."""
+        self._writer.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self, closing: Mapping[str, str]) -> None:
+        try:
+            self._writer.add_metadata(fmt.META_CLOSING, dict(closing))
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+
+    def abandon(self) -> None:
+        """Close the file without a summary (after a write error): readers recover it."""
+        try:
+            self._file.close()
+        except OSError:
+            pass
+
+
+@dataclass
+class Counters:
+    samples: dict[str, int] = field(default_factory=dict)
+    lost_samples: int = 0
+    gaps: int = 0
+    overflows: int = 0
+    nmea_lines: int = 0
+    nmea_rejected: int = 0
+    fixes: int = 0
+    valid_fixes: int = 0
+    events: int = 0
+
+
+@dataclass(frozen=True)
+class Status:
+    """What the live status line shows (see logger.cli)."""
+
+    elapsed_s: float
+    data_s: float
+    samples: int
+    sample_rate_hz: float
+    lost_samples: int
+    speed_kmh: float | None
+    fix_valid: bool
+    rms_1s: float | None
+    part: str
+    free_bytes: int
+
+
+class Recorder:
+    """Record one session from an acceleration source and an optional GPS source.
+
+    ``clock`` gives host time in ns (simulated runs pass a simulated clock). ``queue_maxsize``
+    is 0 (unbounded) for real sources, whose callbacks must never block; a simulated source that
+    may run ahead uses a bound for back-pressure. ``fsync_interval_s`` limits fsyncs per wall
+    second (0 = fsync at every chunk).
+    """
+
+    def __init__(
+        self,
+        cfg: RecordingConfig,
+        session_dir: str | Path,
+        accel: AccelSource,
+        gps=None,
+        *,
+        config_bytes: bytes = b"",
+        clock: Callable[[], int] = time.time_ns,
+        extra_metadata: Mapping[str, Mapping[str, str]] | None = None,
+        queue_maxsize: int = 0,
+        fsync_interval_s: float = 0.0,
+        status: Callable[[Status], None] | None = None,
+        status_interval_s: float = 1.0,
+    ):
+        self.cfg = cfg
+        self.session_dir = Path(session_dir)
+        self.accel = accel
+        self.gps = gps
+        self.config_bytes = config_bytes
+        self.clock = clock
+        self.extra_metadata = dict(extra_metadata or {})
+        self.queue: queue.Queue = queue.Queue(maxsize=queue_maxsize)
+        self.fsync_interval_s = fsync_interval_s
+        self.status = status
+        self.status_interval_s = status_interval_s
+        self.counters = Counters()
+        self.session_id = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
+        self._part: PartWriter | None = None
+        self._part_index = -1
+        self._channels: tuple[ChannelDescriptor, ...] = ()
+        self._rate = 0.0
+        self._next_index = 0
+        self._first_time_ns: int | None = None
+        self._speed: tuple[float, int] | None = None  # (m/s, host receive time ns) of last valid fix
+        self._fix_state = "none"  # none | valid | lost
+        self._last_fix_ns: int | None = None
+        self._assembler = FixAssembler()
+        self._epoch_first: dict[float, int] = {}  # UTC time of day -> first receive time (ns)
+        self._last_flush_index = 0
+        self._last_flush_wall = 0.0
+        self._last_fsync_wall = 0.0
+        self._last_status_wall = 0.0
+        self._last_block_rms: float | None = None
+        self._now_ns = 0
+        self._wall_start = 0.0
+
+    # ----------------------------------------------------------------- pre-flight
+    def preflight(self, duration_s: float | None) -> None:
+        """Everything that can be refused is refused here, before anything is written."""
+        out = self.session_dir
+        if out.exists():
+            raise RecordingError(f"{out}: already exists; a session folder is never overwritten or appended to")
+        parent = out.parent if str(out.parent) else Path(".")
+        probe = parent
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        if not os.access(probe, os.W_OK | os.X_OK):
+            raise RecordingError(f"{out}: cannot create the session folder ({probe} is not writable)")
+        self.accel.open()
+        self._channels = tuple(self.accel.channels)
+        self._rate = float(self.accel.sample_rate_hz)
+        free = shutil.disk_usage(probe).free
+        # float32 samples, ~1/3 saved by zstd on noisy data at best: plan for the raw size.
+        need = self.cfg.recorder.min_free_bytes
+        if duration_s:
+            need += int(duration_s * self._rate * 4 * len(self._channels) * 1.05)
+        if free < need:
+            raise RecordingError(
+                f"{probe}: not enough free disk: {free / 1e6:.0f} MB free, {need / 1e6:.0f} MB needed "
+                f"for {duration_s or 0:.0f} s at {self._rate:g} S/s × {len(self._channels)} channels"
+            )
+
+    # ----------------------------------------------------------------- main loop
+    def run(self, duration_s: float | None = None, stop_event: threading.Event | None = None) -> dict[str, str]:
+        """Record until ``duration_s`` of samples, ``stop_event``, or a fatal source error.
+
+        Returns the closing record (also written into the last part).
+        """
+        self.preflight(duration_s)
+        stop_event = stop_event or threading.Event()
+        self.session_dir.mkdir(parents=True)
+        self._wall_start = time.monotonic()
+        self._now_ns = self.clock()
+        self._open_part()
+        self._event(SourceEvent("START", self._now_ns, f"session {self.session_id}", source="recorder"))
+        if self.gps is None:
+            self._event(SourceEvent("GPS_MISSING", self._now_ns, "no GPS receiver configured: speed unknown", source="gps"))
+        status, reason = "success", "duration reached" if duration_s else "stopped"
+        started = []
+        try:
+            for src in (self.gps, self.accel):
+                if src is not None:
+                    src.start(self.queue.put)
+                    started.append(src)
+            limit = None if duration_s is None else int(round(duration_s * self._rate))
+            while True:
+                if stop_event.is_set():
+                    status, reason = "abort", "stopped by the user (signal)"
+                    break
+                if limit is not None and self._next_index >= limit:
+                    break
+                if limit is not None and time.monotonic() - self._wall_start > duration_s + 30 and not self._is_fast():
+                    status, reason = "fail", "no samples arrived for the planned duration"
+                    break
+                try:
+                    item = self.queue.get(timeout=0.2)
+                except queue.Empty:
+                    self._housekeeping()
+                    continue
+                fatal = self._handle(item)
+                if fatal:
+                    status, reason = "fail", fatal
+                    break
+                self._housekeeping()
+        except OSError as exc:
+            status, reason = "fail", f"write error: {exc.strerror or exc}"
+            log.error("recording failed: %s", reason)
+        except Exception as exc:  # never crash in the field: end the part cleanly, say why
+            status, reason = "fail", f"internal error: {type(exc).__name__}: {exc}"
+            log.exception("recording failed")
+        finally:
+            for src in reversed(started):
+                try:
+                    src.stop()
+                except Exception as exc:  # a source that fails to stop must not lose the part
+                    log.warning("stopping %s failed: %s", type(src).__name__, exc)
+            if status != "fail" or self._part is not None:
+                self._drain()
+        return self._finish(status, reason)
+
+    def _is_fast(self) -> bool:
+        return self.clock is not time.time_ns
+
+    def _drain(self) -> None:
+        """Write what the sources delivered before they stopped: received data is never dropped."""
+        while True:
+            try:
+                item = self.queue.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._handle(item)
+            except OSError:
+                return
+
+    # ----------------------------------------------------------------- items
+    def _handle(self, item) -> str | None:
+        if isinstance(item, AccelBlock):
+            self._on_block(item)
+        elif isinstance(item, RawLine):
+            self._on_line(item)
+        elif isinstance(item, SourceEvent):
+            self._event(item)
+            if item.kind == "ERROR":
+                return item.message or "source error"
+        else:
+            log.warning("ignoring unknown item %r", type(item).__name__)
+        return None
+
+    def _on_block(self, b: AccelBlock) -> None:
+        self._now_ns = max(self._now_ns, b.arrival_time_ns)
+        if self._first_time_ns is None:
+            self._first_time_ns = b.first_sample_time_ns
+        if b.first_sample_index > self._next_index:
+            # The source did not announce this gap (or announced less): record it exactly.
+            lost = b.first_sample_index - self._next_index
+            self._event(SourceEvent("GAP", b.arrival_time_ns, "samples missing between blocks", self._next_index, lost, "recorder"))
+        elif b.first_sample_index < self._next_index:
+            self._event(SourceEvent("WARNING", b.arrival_time_ns, f"block index {b.first_sample_index} repeats samples before {self._next_index}", source="recorder"))
+        data_s = b.first_sample_index / self._rate
+        if data_s >= (self._part_index + 1) * self.cfg.recorder.part_minutes * 60.0:
+            self._rotate(b.arrival_time_ns)
+        self._check_gps_timeout(b.first_sample_time_ns)
+        valid, speed, age = False, 0.0, 0.0
+        if self._speed is not None:
+            age = (b.first_sample_time_ns - self._speed[1]) / 1e9
+            if abs(age) <= self.cfg.gps.max_speed_age_s:
+                valid, speed = True, self._speed[0]
+        for i, ch in enumerate(self._channels):
+            data = fmt.encode_accel_block(
+                first_sample_time_ns=b.first_sample_time_ns,
+                first_sample_index=b.first_sample_index,
+                sample_rate_hz=b.sample_rate_hz,
+                samples=b.samples[i],
+                speed_valid=valid,
+                speed_mps=speed,
+                speed_age_s=age,
+            )
+            self._part.write(fmt.accel_topic(ch.name), b.arrival_time_ns, b.first_sample_time_ns, data)
+            self.counters.samples[ch.name] = self.counters.samples.get(ch.name, 0) + b.n_samples
+        self._next_index = max(self._next_index, b.first_sample_index + b.n_samples)
+        self._last_block_rms = float(np.sqrt(np.mean(np.square(b.samples[0], dtype=np.float64))))
+
+    def _on_line(self, line: RawLine) -> None:
+        self._now_ns = max(self._now_ns, line.receive_time_ns)
+        self.counters.nmea_lines += 1
+        accepted, reason = True, ""
+        try:
+            sentence = parse_sentence(line.data)
+        except NmeaRejected as exc:
+            accepted, reason = False, exc.reason
+            self.counters.nmea_rejected += 1
+        else:
+            self._note_epoch_time(sentence, line.receive_time_ns)
+        msg = fmt.NmeaSentence(receive_time_ns=line.receive_time_ns, raw=line.data, accepted=accepted, reject_reason=reason)
+        self._part.write(fmt.TOPIC_NMEA, line.receive_time_ns, line.receive_time_ns, msg.SerializeToString())
+        if accepted:
+            for fix in self._assembler.feed_line(line.data, line.receive_time_ns):
+                self._on_fix(fix)
+
+    def _note_epoch_time(self, sentence, receive_time_ns: int) -> None:
+        """Remember when the first time-carrying sentence of each epoch arrived: the best
+        host-clock reading of the epoch (later sentences queue behind it on the wire)."""
+        ts = getattr(sentence, "timestamp", None) if getattr(sentence, "sentence_type", "") in ("RMC", "GGA", "GNS", "GLL") else None
+        if isinstance(ts, dt.time):
+            tod = round(ts.hour * 3600 + ts.minute * 60 + ts.second + ts.microsecond / 1e6, 3)
+            self._epoch_first.setdefault(tod, receive_time_ns)
+            if len(self._epoch_first) > 64:
+                self._epoch_first.pop(next(iter(self._epoch_first)))
+
+    def _on_fix(self, fix) -> None:
+        self.counters.fixes += 1
+        t = fix.receive_time_ns
+        gps_ns = fix.utc_ns or 0
+        speed_known = fix.valid and fix.speed_mps is not None
+        vel = fmt.GpsVelocity(
+            gps_time_ns=gps_ns,
+            receive_time_ns=t,
+            valid=bool(fix.valid),
+            speed_known=speed_known,
+            speed_mps=float(fix.speed_mps) if speed_known else 0.0,
+            course_known=fix.course_deg is not None,
+            course_deg=float(fix.course_deg or 0.0),
+            source=fix.source if speed_known else "",
+            quality=int(fix.quality or 0),
+            satellites=int(fix.satellites or 0),
+            hdop=float(fix.hdop or 0.0),
+            epoch_receive_time_ns=self._epoch_first.get(round(fix.tod_s, 3), t) if getattr(fix, "tod_s", None) is not None else t,
+        )
+        publish = gps_ns or t
+        self._part.write(fmt.TOPIC_VELOCITY, t, publish, vel.SerializeToString())
+        if fix.valid and fix.lat is not None and fix.lon is not None:
+            loc = fmt.location_fix(gps_time_ns=publish, lat=fix.lat, lon=fix.lon, alt_m=fix.alt_m, hdop=fix.hdop)
+            self._part.write(fmt.TOPIC_FIX, t, publish, loc.SerializeToString())
+        if fix.valid:
+            self.counters.valid_fixes += 1
+            self._last_fix_ns = t
+            if speed_known:
+                self._speed = (float(fix.speed_mps), t)
+            if self._fix_state == "lost":
+                self._event(SourceEvent("GPS_REGAINED", t, f"fix regained ({fix.satellites or 0} satellites)", source="gps"))
+            self._fix_state = "valid"
+        elif self._fix_state == "valid":
+            self._fix_state = "lost"
+            self._event(SourceEvent("GPS_LOST", t, "receiver reports no fix", source="gps"))
+
+    def _check_gps_timeout(self, now_ns: int) -> None:
+        if self._fix_state == "valid" and self._last_fix_ns is not None:
+            if (now_ns - self._last_fix_ns) / 1e9 > self.cfg.gps.max_speed_age_s:
+                self._fix_state = "lost"
+                self._event(SourceEvent("GPS_LOST", now_ns, f"no valid fix for more than {self.cfg.gps.max_speed_age_s:g} s", source="gps"))
+
+    def _event(self, ev: SourceEvent) -> None:
+        self.counters.events += 1
+        if ev.kind == "GAP":
+            self.counters.gaps += 1
+            self.counters.lost_samples += ev.lost_samples
+            if ev.sample_index == self._next_index:
+                self._next_index += ev.lost_samples
+        elif ev.kind == "OVERFLOW":
+            self.counters.overflows += 1
+        msg = fmt.LoggerEvent(
+            time_ns=ev.time_ns,
+            kind=fmt.event_kind_value(ev.kind),
+            message=ev.message,
+            source=ev.source,
+            sample_index=ev.sample_index,
+            lost_samples=ev.lost_samples,
+        )
+        if ev.kind in ("GAP", "OVERFLOW", "DEVICE_LOST", "ERROR", "GPS_MISSING", "WARNING"):
+            log.warning("%s: %s", ev.kind, ev.message)
+        self._part.write(fmt.TOPIC_EVENT, ev.time_ns, ev.time_ns, msg.SerializeToString())
+
+    # ----------------------------------------------------------------- parts
+    def _header(self) -> dict[str, dict[str, str]]:
+        cfg = self.cfg
+        session = {
+            "session_id": self.session_id,
+            "part_index": str(self._part_index),
+            "format_version": fmt.FORMAT_VERSION,
+            "software_version": SOFTWARE_VERSION,
+            "label": cfg.session.label,
+            "route": cfg.session.route,
+            "vehicle": cfg.session.vehicle,
+            "operator": cfg.session.operator,
+            "notes": cfg.session.notes,
+            "host": socket.gethostname(),
+            "sample_rate_hz": repr(self._rate),
+            "channels": ",".join(c.name for c in self._channels),
+            "config_json": json.dumps(cfg.to_dict(), ensure_ascii=False),
+        }
+        header = {fmt.META_SESSION: session}
+        for ch in self._channels:
+            d = dataclasses.asdict(ch)
+            extra = d.pop("extra") or {}
+            header[fmt.META_CHANNEL_PREFIX + ch.name] = {**_strings(d), **_strings(extra), "topic": fmt.accel_topic(ch.name)}
+        gps_meta = {"model": cfg.gps.model, "port": cfg.gps.port, "baud": str(cfg.gps.baud), "rate_hz": str(cfg.gps.rate_hz),
+                    "max_speed_age_s": repr(cfg.gps.max_speed_age_s), "present": str(self.gps is not None).lower()}
+        if self.gps is not None:
+            gps_meta.update(_strings(self.gps.describe()))
+        header[fmt.META_GPS] = gps_meta
+        for name, data in self.extra_metadata.items():
+            header[name] = _strings(data)
+        return header
+
+    def _open_part(self) -> None:
+        self._part_index += 1
+        path = self.session_dir / fmt.PART_PATTERN.format(index=self._part_index)
+        topics = [fmt.accel_topic(c.name) for c in self._channels] + [fmt.TOPIC_NMEA, fmt.TOPIC_FIX, fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT]
+        self._part = PartWriter(path, topics, self._header(), self.config_bytes)
+        self._last_flush_wall = self._last_fsync_wall = time.monotonic()
+        log.info("recording to %s", path)
+
+    def _closing(self, status: str, reason: str) -> dict[str, str]:
+        c = self.counters
+        closing = {
+            "exit_status": status,
+            "reason": reason,
+            "session_id": self.session_id,
+            "part_index": str(self._part_index),
+            "parts": str(self._part_index + 1),
+            "first_sample_time_ns": str(self._first_time_ns or 0),
+            "samples_per_channel": str(self._next_index - c.lost_samples),
+            "next_sample_index": str(self._next_index),
+            "lost_samples": str(c.lost_samples),
+            "gaps": str(c.gaps),
+            "overflows": str(c.overflows),
+            "nmea_lines": str(c.nmea_lines),
+            "nmea_rejected": str(c.nmea_rejected),
+            "fixes": str(c.fixes),
+            "valid_fixes": str(c.valid_fixes),
+            "events": str(c.events),
+            "end_time_ns": str(self._now_ns),
+        }
+        report = getattr(self.accel, "clock_report", None)
+        if callable(report):
+            closing.update({f"clock_{k}": str(v) for k, v in report().items()})
+        return closing
+
+    def _rotate(self, t_ns: int) -> None:
+        old = self._part
+        self._event(SourceEvent("ROTATION", t_ns, f"continues in part {self._part_index + 1:04d}", source="recorder"))
+        old.close(self._closing("continued", "rotation"))
+        self._open_part()
+        self._event(SourceEvent("ROTATION", t_ns, f"continued from part {self._part_index - 1:04d}", source="recorder"))
+
+    def _housekeeping(self) -> None:
+        wall = time.monotonic()
+        flush_s = self.cfg.recorder.flush_seconds
+        data_due = (self._next_index - self._last_flush_index) >= flush_s * self._rate
+        if data_due or wall - self._last_flush_wall >= flush_s:
+            self._part.flush()
+            self._last_flush_index = self._next_index
+            self._last_flush_wall = wall
+            if wall - self._last_fsync_wall >= self.fsync_interval_s:
+                os.fsync(self._part._file.fileno())
+                self._last_fsync_wall = wall
+        if self.status is not None and wall - self._last_status_wall >= self.status_interval_s:
+            self._last_status_wall = wall
+            self.status(self._status(wall))
+
+    def _status(self, wall: float) -> Status:
+        speed = self._speed[0] * 3.6 if self._speed is not None and self._fix_state == "valid" else None
+        try:
+            free = shutil.disk_usage(self.session_dir).free
+        except OSError:
+            free = -1
+        return Status(
+            elapsed_s=wall - self._wall_start,
+            data_s=self._next_index / self._rate if self._rate else 0.0,
+            samples=self._next_index - self.counters.lost_samples,
+            sample_rate_hz=self._rate,
+            lost_samples=self.counters.lost_samples,
+            speed_kmh=speed,
+            fix_valid=self._fix_state == "valid",
+            rms_1s=self._last_block_rms,
+            part=self._part.path.name if self._part else "",
+            free_bytes=free,
+        )
+
+    def _finish(self, status: str, reason: str) -> dict[str, str]:
+        for fix in self._assembler.flush():
+            try:
+                self._on_fix(fix)
+            except OSError:
+                break
+        closing = self._closing(status, reason)
+        if self._part is not None:
+            try:
+                self._event(SourceEvent("STOP", self._now_ns, f"{status}: {reason}", source="recorder"))
+                self._part.close(closing)
+            except OSError as exc:
+                # Disk full while closing: the part stays readable by recovery.
+                log.error("could not close %s: %s", self._part.path, exc)
+                self._part.abandon()
+                closing["exit_status"], closing["reason"] = "fail", f"{reason}; closing failed: {exc.strerror or exc}"
+            self._part = None
+        return closing

@@ -1,0 +1,227 @@
+"""The simulated train: acceleration and GPS from one speed profile, no hardware needed.
+
+:class:`SimulatedTrain` is at once the acceleration source and the GPS source of a recording
+(both protocols of ``logger.sources``), so that the two streams share one timeline. Paced, it
+delivers items at wall-clock pace; ``fast``, as quickly as the writer takes them, with simulated
+timestamps (the recorder then runs on :meth:`SimulatedTrain.clock`).
+
+The waveform comes from outside (``AccelWaveform``): by default :class:`TwoResonanceWaveform`,
+a simple shaping; ``processing`` passes the vehicle model's time-domain simulation instead
+(logger never imports processing).
+"""
+
+from __future__ import annotations
+
+import calendar
+import logging
+import threading
+import time
+from typing import Mapping
+
+import numpy as np
+from scipy import signal
+
+from gps.events import SourceEvent
+from gps.nmea import RawLine
+from gps.route import SpeedProfile
+from gps.simulated import NmeaSimulator
+
+from . import ConfigError
+from .config import RecordingConfig
+from .sources import AccelBlock, AccelWaveform, ChannelDescriptor, Sink
+
+log = logging.getLogger(__name__)
+
+SERIAL_BITS_PER_BYTE = 10  # 8N1
+
+
+def parse_utc(text: str) -> int:
+    """ISO-8601 UTC ("2024-06-14T06:30:00Z") to ns since the epoch."""
+    try:
+        t = time.strptime(text.rstrip("Z"), "%Y-%m-%dT%H:%M:%S")
+    except ValueError:
+        raise ConfigError(f"simulation.start_utc: {text!r} is not YYYY-MM-DDTHH:MM:SSZ") from None
+    return calendar.timegm(t) * 1_000_000_000
+
+
+class TwoResonanceWaveform:
+    """Vertical acceleration shaped by two resonances (bounce, bending) plus sensor noise.
+
+    The foundation's stand-in for the vehicle model: seeded white noise through two resonant
+    second-order band-passes, their r.m.s. growing with speed — bounce ∝ V, bending ∝ V^2.5 — so
+    that bending takes over near 140 km/h as measured (thesis §8.2.3). The gains are *invented*
+    to give r.m.s. of the order of the thesis's figures 8.5–8.6 (0.1–0.3 m/s²), not fitted.
+    """
+
+    n_channels = 1
+
+    def __init__(self, sample_rate_hz: float, *, seed: int = 1, bounce_hz: float = 1.75, bending_hz: float = 8.45,
+                 bounce_damping: float = 0.12, bending_damping: float = 0.02, noise_rms: float = 2e-4):
+        self.fs = float(sample_rate_hz)
+        self.bounce_hz, self.bending_hz = bounce_hz, bending_hz
+        self.noise_rms = noise_rms
+        self._rng = np.random.default_rng(seed)
+        self._filters = []
+        for f0, zeta in ((bounce_hz, bounce_damping), (bending_hz, bending_damping)):
+            w0 = 2 * np.pi * f0
+            # Band-pass 2ζω0 s / (s² + 2ζω0 s + ω0²): unit gain at f0, −3 dB bandwidth 2ζf0.
+            b, a = signal.bilinear([2 * zeta * w0, 0.0], [1.0, 2 * zeta * w0, w0 * w0], fs=self.fs)
+            # Normalise to unit output variance for unit-variance white input.
+            _, h = signal.freqz(b, a, worN=1 << 16, fs=self.fs)
+            gain = np.sqrt(np.mean(np.abs(h) ** 2))
+            self._filters.append((b / gain, a, signal.lfilter_zi(b, a) * 0.0))
+
+    def gains(self, speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        v = np.asarray(speed_mps) * 3.6 / 100.0  # in units of 100 km/h
+        return 0.06 * v, 0.035 * v**2.5
+
+    def next_block(self, t_s, speed_mps, distance_m) -> np.ndarray:
+        n = len(t_s)
+        g_bounce, g_bending = self.gains(speed_mps)
+        out = self._rng.standard_normal(n) * self.noise_rms
+        for (b, a, zi), g in zip(self._filters, (g_bounce, g_bending)):
+            y, zi[:] = signal.lfilter(b, a, self._rng.standard_normal(n), zi=zi)
+            out += g * y
+        return out[np.newaxis, :]
+
+    def describe(self) -> Mapping[str, str]:
+        return {"waveform": "two-resonance shaping", "bounce_hz": repr(self.bounce_hz), "bending_hz": repr(self.bending_hz)}
+
+
+class SimulatedTrain:
+    """Simulated acquisition (one sample clock, ``waveform.n_channels`` channels) and GPS.
+
+    Items are produced on one thread in time order. ``gps_faults`` are passed to
+    ``gps.simulated.NmeaSimulator``.
+    """
+
+    def __init__(self, cfg: RecordingConfig, *, fast: bool = False, waveform: AccelWaveform | None = None,
+                 profile: SpeedProfile | None = None, gps_faults: tuple = (), start_time_ns: int | None = None):
+        self.cfg = cfg
+        self.fast = fast
+        self._rate = float(cfg.daq.sample_rate_hz)
+        self.profile = profile or SpeedProfile.build()
+        sim = cfg.simulation
+        self.waveform = waveform or TwoResonanceWaveform(
+            self._rate, seed=sim.seed, bounce_hz=sim.bounce_hz, bending_hz=sim.bending_hz,
+            bounce_damping=sim.bounce_damping, bending_damping=sim.bending_damping)
+        if start_time_ns is None:
+            start_time_ns = parse_utc(sim.start_utc) if fast else time.time_ns()
+        self.start_time_ns = int(start_time_ns)
+        self.nmea = NmeaSimulator(self.profile, self.start_time_ns, seed=sim.seed, rate_hz=cfg.gps.rate_hz, faults=gps_faults)
+        self._block = max(1, int(round(self._rate * cfg.daq.block_seconds)))
+        self._now_ns = self.start_time_ns
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._channels: tuple[ChannelDescriptor, ...] = ()
+        self._gps_started = False
+
+    # AccelSource ---------------------------------------------------------------
+    @property
+    def channels(self) -> tuple[ChannelDescriptor, ...]:
+        return self._channels
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self._rate
+
+    def open(self) -> None:
+        n = self.waveform.n_channels
+        if len(self.cfg.channels) < n:
+            raise ConfigError(f"channels: the simulated waveform has {n} channels, {len(self.cfg.channels)} configured")
+        desc = dict(self.waveform.describe())
+        self._channels = tuple(
+            ChannelDescriptor(
+                name=c.name, physical_channel=f"simulated/{c.physical_channel}", sensor_model=f"simulated ({c.sensor_model})",
+                sensor_serial=c.sensor_serial, sensitivity=c.sensitivity_mv_per_ms2, calibration_date=c.calibration_date,
+                daq_module=f"simulated ({self.cfg.daq.module_model})", coupling="none (simulated)", iepe_current_a=c.iepe_current_a,
+                requested_rate_hz=self.cfg.daq.sample_rate_hz, actual_rate_hz=self._rate, extra=desc)
+            for c in self.cfg.channels[:n])
+
+    def start(self, sink: Sink) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, args=(sink,), name="simulated-train", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+
+    # GpsSource (the same object; started once by whichever start() comes first) ---
+    def describe(self) -> Mapping[str, str]:
+        return {"model": "simulated u-blox M8 (GN-803G)", "port": "simulated", "rate_hz": str(self.cfg.gps.rate_hz)}
+
+    def clock(self) -> int:
+        """Host time of the simulation (simulated in fast mode, the wall clock when paced)."""
+        return self._now_ns if self.fast else time.time_ns()
+
+    def gps_source(self) -> "SimulatedTrain._GpsView":
+        return SimulatedTrain._GpsView(self)
+
+    class _GpsView:
+        """The train's GPS as a separate source object (its items come from the train's thread)."""
+
+        def __init__(self, train: "SimulatedTrain"):
+            self._train = train
+
+        def describe(self) -> Mapping[str, str]:
+            return self._train.describe()
+
+        def start(self, sink: Sink) -> None:
+            pass
+
+        def stop(self) -> None:
+            pass
+
+    # ---------------------------------------------------------------------------
+    def _run(self, sink: Sink) -> None:
+        try:
+            self._produce(sink)
+        except Exception as exc:  # report as data, never kill the recorder
+            log.exception("simulated train failed")
+            sink(SourceEvent("ERROR", self.clock(), f"simulated source failed: {exc}", source="daq"))
+
+    def _produce(self, sink: Sink) -> None:
+        fs, n, t0 = self._rate, self._block, self.start_time_ns
+        latency_ns = int(self.cfg.simulation.gps_latency_s * 1e9)
+        baud = self.cfg.gps.baud
+        wall0 = time.monotonic()
+        index, epoch = 0, 0
+        pending: list[RawLine] = []
+        while not self._stop.is_set():
+            block_end_ns = t0 + int(round((index + n) * 1e9 / fs))
+            # GPS lines due before this block's last sample are delivered first.
+            while True:
+                if not pending:
+                    utc_ns, lines = self.nmea.epoch(epoch)
+                    epoch += 1
+                    # The first line is complete `gps_latency_s` after the epoch; each
+                    # further line takes its transmission time at the baud rate.
+                    t = utc_ns + latency_ns
+                    for i, raw in enumerate(lines):
+                        if i:
+                            t += int(len(raw) * SERIAL_BITS_PER_BYTE * 1e9 / baud)
+                        pending.append(RawLine(t, raw.rstrip(b"\r\n")))
+                if pending[0].receive_time_ns > block_end_ns:
+                    break
+                line = pending.pop(0)
+                self._wait_until(line.receive_time_ns, wall0)
+                sink(line)
+            t_s = (index + np.arange(n)) / fs
+            elapsed = (t0 - self.start_time_ns) / 1e9 + t_s
+            speed = self.profile.speed(elapsed)
+            dist = self.profile.distance(elapsed)
+            samples = self.waveform.next_block(elapsed, speed, dist)
+            self._wait_until(block_end_ns, wall0)
+            first_ns = t0 + int(round(index * 1e9 / fs))
+            sink(AccelBlock(index, first_ns, self.clock() if not self.fast else block_end_ns, fs, samples.astype(np.float32)))
+            index += n
+
+    def _wait_until(self, t_ns: int, wall0: float) -> None:
+        if self.fast:
+            self._now_ns = max(self._now_ns, t_ns)
+            return
+        delay = wall0 + (t_ns - self.start_time_ns) / 1e9 - time.monotonic()
+        if delay > 0:
+            self._stop.wait(delay)

@@ -1,0 +1,16 @@
+"""carbody.processing — offline analysis of recordings: sequences, r.m.s., spectra, peaks,
+speed bins, the vehicle model, reports and replay. Imports ``logger`` and ``gps``.
+Works without nidaqmx and pyserial installed.
+"""
+
+import logging
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())
+
+
+class ProcessingError(Exception):
+    """Base of every error raised by the processing package."""
+
+
+class AnalysisError(ProcessingError, ValueError):
+    """Input that cannot be analysed; the message says which and why."""

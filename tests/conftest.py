@@ -1,0 +1,56 @@
+import dataclasses
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from logger.config import RecordingConfig, load_config
+from logger.recorder import Recorder
+from logger.simulate import SimulatedTrain
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+CARBODY = [sys.executable, "-m", "processing.cli"]
+
+
+def _simulated_config(**sections) -> RecordingConfig:
+    cfg, _ = load_config(None)
+    for name, changes in sections.items():
+        cfg = dataclasses.replace(cfg, **{name: dataclasses.replace(getattr(cfg, name), **changes)})
+    return cfg
+
+
+def _record_fast(out: Path, duration_s: float, cfg: RecordingConfig | None = None, *, waveform=None, gps_faults=(), **rec_kw):
+    """A fast simulated recording through the real recorder; returns (closing, train)."""
+    cfg = cfg or _simulated_config()
+    train = SimulatedTrain(cfg, fast=True, waveform=waveform, gps_faults=gps_faults)
+    rec_kw.setdefault("config_bytes", load_config(None)[1])
+    rec = Recorder(cfg, out, train, train.gps_source(), clock=train.clock, queue_maxsize=512, fsync_interval_s=1.0,
+                   extra_metadata={"carbody.simulation": dict(train.waveform.describe())}, **rec_kw)
+    return rec.run(duration_s=duration_s), train
+
+
+@pytest.fixture
+def env():
+    e = dict(os.environ)
+    e["PYTHONPATH"] = str(ROOT)
+    return e
+
+
+@pytest.fixture(scope="session")
+def simulated_config():
+    """simulated_config(section={field: value}, ...) -> RecordingConfig from the defaults."""
+    return _simulated_config
+
+
+@pytest.fixture(scope="session")
+def record_fast():
+    """record_fast(out, duration_s, cfg=None, waveform=None, gps_faults=()) -> (closing, train)."""
+    return _record_fast
+
+
+@pytest.fixture(scope="session")
+def carbody():
+    """The carbody program as a command list for subprocess."""
+    return list(CARBODY)

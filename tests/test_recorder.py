@@ -1,0 +1,168 @@
+"""The recorder end to end on the simulated train: round trip, reproducibility, parts, crash
+recovery at any byte offset, kill -9, and refusal to overwrite."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from gps.route import SpeedProfile
+from logger import RecordingError
+from logger import format as fmt
+from logger.reader import Recording, iter_part, load_channel
+from logger.simulate import TwoResonanceWaveform
+
+
+@pytest.fixture(scope="module")
+def session60(tmp_path_factory, record_fast):
+    out = tmp_path_factory.mktemp("rec") / "s60"
+    closing, train = record_fast(out, 60.0)
+    return out, closing, train
+
+
+def expected_samples(n, cfg, seed=1, block=200):
+    """What the simulated waveform produces for the first n samples (independent run)."""
+    profile = SpeedProfile.build()
+    w = TwoResonanceWaveform(cfg.daq.sample_rate_hz, seed=seed, bounce_hz=cfg.simulation.bounce_hz, bending_hz=cfg.simulation.bending_hz,
+                             bounce_damping=cfg.simulation.bounce_damping, bending_damping=cfg.simulation.bending_damping)
+    out = []
+    for i in range(0, n, block):
+        t = (i + np.arange(block)) / cfg.daq.sample_rate_hz
+        out.append(w.next_block(t, profile.speed(t), profile.distance(t))[0].astype(np.float32))
+    return np.concatenate(out)[:n]
+
+
+def test_round_trip_samples_times_and_counts(session60, simulated_config):
+    out, closing, train = session60
+    rec = Recording(out)
+    assert not rec.recovered
+    assert rec.closing["exit_status"] == "success"
+    idx, x = load_channel(rec, "carbody_mid_z")
+    assert len(x) >= 60 * 2000
+    assert np.array_equal(idx, np.arange(len(x)))  # gapless, in order
+    assert x.tobytes() == expected_samples(len(x), simulated_config()).tobytes()
+    assert int(rec.closing["samples_per_channel"]) == len(x)
+    assert int(rec.closing["lost_samples"]) == 0
+    blocks = list(rec.blocks("carbody_mid_z"))
+    t0 = blocks[0].first_sample_time_ns
+    for b in blocks:
+        assert b.first_sample_time_ns == t0 + round(b.first_sample_index * 1e9 / 2000)
+        assert b.sample_rate_hz == 2000.0
+
+
+def test_speed_tag_is_the_measured_speed_and_fresh(session60):
+    out, _, train = session60
+    rec = Recording(out)
+    fixes = [f for f in rec.fixes if f.valid and f.speed_known]
+    assert len(fixes) >= 59
+    for f in fixes:  # the fix carries the profile's speed at its UTC time (3-decimal knots)
+        t = (f.gps_time_ns - train.start_time_ns) / 1e9
+        assert abs(f.speed_mps - float(train.profile.speed(t))) < 0.001
+    tagged = [b for b in rec.blocks("carbody_mid_z") if b.speed_valid]
+    untagged = [b for b in rec.blocks("carbody_mid_z") if not b.speed_valid]
+    # Before the first fix arrives the samples have no speed; after it, every block has one.
+    assert all(b.first_sample_time_ns < fixes[0].receive_time_ns + 1 for b in untagged)
+    assert all(-0.2 <= b.speed_age_s <= 1.2 for b in tagged)
+    assert len(tagged) > 0.95 * (len(tagged) + len(untagged))
+
+
+def test_metadata_describes_the_chain(session60):
+    out, _, _ = session60
+    part = Recording(out).parts[0]
+    md = part.metadata
+    assert md[fmt.META_SESSION]["format_version"] == fmt.FORMAT_VERSION
+    cfg = json.loads(md[fmt.META_SESSION]["config_json"])
+    assert cfg["daq"]["sample_rate_hz"] == 2000.0
+    ch = md[fmt.META_CHANNEL_PREFIX + "carbody_mid_z"]
+    assert ch["sensitivity"] == "10.0" and ch["iepe_current_a"] == "0.002" and ch["actual_rate_hz"] == "2000.0"
+    assert md[fmt.META_GPS]["baud"] == "9600"
+    assert b"[daq]" in part.config
+
+
+def test_same_seed_same_samples_other_seed_other_samples(tmp_path, record_fast, simulated_config):
+    a, _ = record_fast(tmp_path / "a", 5.0, simulated_config(simulation={"seed": 7}))
+    b, _ = record_fast(tmp_path / "b", 5.0, simulated_config(simulation={"seed": 7}))
+    c, _ = record_fast(tmp_path / "c", 5.0, simulated_config(simulation={"seed": 8}))
+    xa = load_channel(Recording(tmp_path / "a"), "carbody_mid_z")[1]
+    xb = load_channel(Recording(tmp_path / "b"), "carbody_mid_z")[1]
+    xc = load_channel(Recording(tmp_path / "c"), "carbody_mid_z")[1]
+    n = min(len(xa), len(xb), len(xc))
+    assert xa[:n].tobytes() == xb[:n].tobytes()
+    assert np.mean(xa[:n] == xc[:n]) < 0.01
+
+
+def test_parts_rotate_and_repeat_metadata(tmp_path, record_fast, simulated_config):
+    cfg = simulated_config(recorder={"part_minutes": 0.25})
+    closing, _ = record_fast(tmp_path / "s", 40.0, cfg)
+    rec = Recording(tmp_path / "s")
+    assert [p.path.name for p in rec.parts] == ["part-0000.mcap", "part-0001.mcap", "part-0002.mcap"]
+    assert [p.closing["exit_status"] for p in rec.parts] == ["continued", "continued", "success"]
+    assert len({p.session["session_id"] for p in rec.parts}) == 1
+    assert all(fmt.META_CHANNEL_PREFIX + "carbody_mid_z" in p.metadata for p in rec.parts)
+    idx, _ = load_channel(rec, "carbody_mid_z")
+    assert np.array_equal(idx, np.arange(len(idx)))  # continuous across parts
+    assert sum(e.kind == "ROTATION" for e in rec.events) == 4
+    assert closing["parts"] == "3"
+
+
+def test_part_cut_at_any_offset_recovers_a_prefix(session60, tmp_path):
+    out, _, _ = session60
+    full = (out / "part-0000.mcap").read_bytes()
+    _, x_full = load_channel(Recording(out), "carbody_mid_z")
+    rng = np.random.default_rng(0)
+    offsets = sorted(set(rng.integers(8, len(full), 40).tolist()) | {9, 100, len(full) - 1, len(full) - 30})
+    last = -1
+    for off in offsets:
+        p = tmp_path / f"cut-{off}.mcap"
+        p.write_bytes(full[:off])
+        try:
+            rec = Recording(p)
+        except RecordingError as e:  # cut before the metadata: nothing to recover, said clearly
+            assert "not a carbody recording" in str(e) or "not an MCAP" in str(e)
+            assert off < 50_000
+            continue
+        assert rec.recovered
+        idx, x = load_channel(rec, "carbody_mid_z")
+        assert x.tobytes() == x_full[: len(x)].tobytes()
+        assert np.array_equal(idx, np.arange(len(x)))
+        assert len(x) >= last
+        last = len(x)
+    assert last > 0.95 * len(x_full)
+
+
+def test_existing_session_folder_is_never_touched(tmp_path, record_fast):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    with pytest.raises(RecordingError, match="already exists"):
+        record_fast(out, 1.0)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_kill_9_loses_at_most_a_second_and_recovers(tmp_path, env, carbody):
+    out = tmp_path / "k"
+    proc = subprocess.Popen([*carbody, "record", "--simulate", "--duration", "60", "--out", str(out), "--quiet"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 30
+    while not (out / "part-0000.mcap").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    started = time.monotonic()
+    time.sleep(4.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    elapsed = time.monotonic() - started
+    proc.wait(timeout=10)
+    info = json.loads(subprocess.run([*carbody, "info", str(out), "--json"], env=env, capture_output=True, text=True, check=True).stdout)
+    assert info["recovered"] is True and info["exit_status"] is None
+    assert info["duration_s"] >= elapsed - 1.0, (info["duration_s"], elapsed)
+    assert info["channels"][0]["lost_samples"] == 0
+    # An independent reader (rerun's CLI) reads the cut part and sees the map topic's schema.
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    r = subprocess.run([rerun, "mcap", "info", "--recover", str(out / "part-0000.mcap")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    text = r.stdout + r.stderr
+    assert "/gps/fix" in text and "foxglove.LocationFix" in text
