@@ -65,7 +65,8 @@ def _overrides(cfg: RecordingConfig, args) -> RecordingConfig:
     return cfg
 
 
-def _status_printer(stream=sys.stderr) -> Callable:
+def _status_printer(stream=None) -> Callable:
+    stream = stream or sys.stderr
     tty = stream.isatty()
     last = [0.0]
 

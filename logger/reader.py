@@ -35,7 +35,11 @@ class PartInfo:
     error: str = ""  # why reading stopped early, when recovered
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     message_counts: dict[str, int] = field(default_factory=dict)
-    config: bytes = b""
+    attachments: dict[str, bytes] = field(default_factory=dict)
+
+    @property
+    def config(self) -> bytes:
+        return self.attachments.get(fmt.ATTACHMENT_CONFIG, b"")
 
     @property
     def session(self) -> dict[str, str]:
@@ -112,12 +116,9 @@ def _check_file(p: Path) -> None:
         raise RecordingError(f"{p}: not an MCAP file")
 
 
-def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-              prefix: str | None = None) -> Iterator[tuple[str, Message]]:
-    """Yield (topic, message) of one part in file order; fills ``info`` as it goes.
-
-    Stops quietly at a cut (recording killed): ``info.recovered`` says so.
-    """
+def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
+    """Yield (topic, message) of any MCAP file in file order; fills ``info`` (metadata,
+    attachments, counts) as it goes. Stops quietly at a cut: ``info.recovered`` says so."""
     _check_file(path)
     info = info if info is not None else PartInfo(path)
     channels: dict[int, str] = {}
@@ -131,15 +132,14 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
                     if topic is None:
                         continue
                     info.message_counts[topic] = info.message_counts.get(topic, 0) + 1
-                    if (topics is None and prefix is None) or (topics and topic in topics) or (prefix and topic.startswith(prefix)):
+                    if topics is None or topic in topics:
                         yield topic, rec
                 elif isinstance(rec, Channel):
                     channels[rec.id] = rec.topic
                 elif isinstance(rec, Metadata):
                     info.metadata[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Attachment):
-                    if rec.name == fmt.ATTACHMENT_CONFIG:
-                        info.config = bytes(rec.data)
+                    info.attachments[rec.name] = bytes(rec.data)
                 elif isinstance(rec, Footer):
                     complete = True
         except (McapError, struct.error, EOFError, ValueError) as exc:
@@ -148,6 +148,12 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
         except Exception as exc:  # zstd errors and the like on a damaged chunk
             info.error = f"{type(exc).__name__}: {exc}"
     info.recovered = not complete or bool(info.error)
+
+
+def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
+    """:func:`read_messages` of a carbody part; raises RecordingError if it is not one."""
+    info = info if info is not None else PartInfo(path)
+    yield from read_messages(path, info, topics=topics)
     if fmt.META_SESSION not in info.metadata:
         raise RecordingError(f"{path}: not a carbody recording (no {fmt.META_SESSION} metadata)"
                              + (f"; reading stopped: {info.error}" if info.error else ""))

@@ -71,13 +71,13 @@ def speed_at(t_ns: np.ndarray, fix_t_ns: np.ndarray, fix_v: np.ndarray, max_gap_
     if len(fix_t_ns) == 0:
         return out
     i = np.searchsorted(fix_t_ns, t, side="right")
-    inside = (i > 0) & (i < len(fix_t_ns))
-    exact_last = t == fix_t_ns[-1]
     lo = np.clip(i - 1, 0, len(fix_t_ns) - 1)
     hi = np.clip(i, 0, len(fix_t_ns) - 1)
+    inside = (i > 0) & (i < len(fix_t_ns))
     gap = (fix_t_ns[hi] - fix_t_ns[lo]) / 1e9
     ok = inside & (gap <= max_gap_s)
     tf = (t - fix_t_ns[0]).astype(np.float64)
     out[ok] = np.interp(tf[ok], (fix_t_ns - fix_t_ns[0]).astype(np.float64), fix_v)
-    out[exact_last] = fix_v[-1]
+    exact = (i > 0) & (fix_t_ns[lo] == t)  # a sample at a fix's own time has that fix's speed
+    out[exact] = fix_v[lo[exact]]
     return out
