@@ -166,3 +166,23 @@ def test_kill_9_loses_at_most_a_second_and_recovers(tmp_path, env, carbody):
     assert r.returncode == 0, r.stderr
     text = r.stdout + r.stderr
     assert "/gps/fix" in text and "foxglove.LocationFix" in text
+
+
+def test_full_disk_ends_the_recording_cleanly(tmp_path, env, carbody):
+    """A write error (here the file-size limit, as a full disk would) ends the recording with
+    a clear line and exit 1; what was written stays readable."""
+    import resource
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # get EFBIG as an OSError, like ENOSPC
+        resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+
+    out = tmp_path / "full"
+    r = subprocess.run([*carbody, "record", "--simulate", "--fast", "--duration", "600", "--out", str(out), "--quiet"],
+                       env=env, capture_output=True, text=True, preexec_fn=limit, timeout=120)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    assert "fail (write error" in r.stdout
+    info = json.loads(subprocess.run([*carbody, "info", str(out), "--json"], env=env, capture_output=True, text=True, check=True).stdout)
+    assert info["recovered"] is True
+    assert info["duration_s"] > 10  # ~400 kB of the part were written before the error
