@@ -1,0 +1,258 @@
+"""Equations of motion of the vertical vehicle model: M ẍ + C ẋ + K x = K_η η + C_η η̇.
+
+Coordinates (in this order; absent ones are left out):
+
+- carbody bounce ``z_c`` (m), pitch ``theta_c`` (rad), first bending modal coordinate ``q``
+  (flexible carbody only; the mode shape is normalised so that its modal mass is ``m_c``);
+- bogie ``i`` = 1 (front, at x = +a_c), 2 (rear, at x = −a_c): ``z_b{i}``, ``theta_b{i}``;
+- elastic track only: wheelset displacements ``z_o1..4`` and track masses ``z_s1..4``.
+
+x is measured along the carbody from its centre, positive towards the front (direction of
+travel); the displacement of the carbody at x is ``u(x) = z_c + x·θ_c + X(x)·q``. The inputs
+η₁…η₄ are the irregularity under wheelsets 1 (front) … 4 (rear), at x = a_c + a_b, a_c − a_b,
+−a_c + a_b, −a_c − a_b; wheelset j sees η₁ delayed by ``(x₁ − x_j)/V``.
+
+Every connection is a Kelvin–Voigt element whose extension is ``b·x − e·η``; its stiffness k
+and damping c add ``k bᵀb`` to K, ``k bᵀe`` to K_η (and likewise for C). That one rule builds
+all suspension models:
+
+- A: vertical secondary 2k_zc, 2c_zc at x = ±a_c;
+- B: A + rotational 2k_thc, 2c_thc on the relative angle θ_c + X'(±a_c)q − θ_b;
+- C: A + longitudinal 2k_xc, 2c_xc between a carbody point h_c below the neutral axis and a
+  bogie point h_b above its centre of mass: extension h_c(θ_c + X'(±a_c)q) + h_b θ_b
+  (the carbody has no longitudinal degree of freedom, as in the thesis);
+- D: A + B + C.
+
+Primary suspension 2k_zb, 2c_zb per wheelset; rigid track: the wheelsets follow η; elastic
+track: each wheelset (m_o) rests through a linear Hertzian contact 2k_H on a track mass m_s on
+2k_zs, 2c_zs, and η acts in the contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.optimize
+
+from processing import AnalysisError
+from processing.model.params import VehicleParams
+
+__all__ = ["VehicleModel", "FreeFreeMode", "CARBODY_MODELS", "SUSPENSION_MODELS", "TRACK_MODELS"]
+
+CARBODY_MODELS = ("rigid", "flexible")
+SUSPENSION_MODELS = ("A", "B", "C", "D")
+TRACK_MODELS = ("rigid", "elastic")
+
+
+@dataclass(frozen=True)
+class FreeFreeMode:
+    """First symmetric bending mode of a uniform free-free Euler–Bernoulli beam of length L.
+
+    X(ξ) = N·[cosh(βL/2)·cos(βξ) + cos(βL/2)·cosh(βξ)], ξ from the centre, normalised so that
+    (1/L)∫X² dξ = 1 (modal mass = beam mass). βL = 4.7300 is the first root of
+    cos βL · cosh βL = 1; ω = (βL)² √(EI/(m L³)).
+    """
+
+    L: float
+    beta_l: float = field(default=0.0)
+    norm: float = field(default=0.0)
+
+    def __post_init__(self) -> None:
+        bl = scipy.optimize.brentq(lambda x: math.cos(x) * math.cosh(x) - 1.0, 4.6, 4.8, xtol=1e-14)
+        object.__setattr__(self, "beta_l", bl)
+        xi = np.linspace(-self.L / 2, self.L / 2, 4001)
+        raw = self._raw(xi)
+        mean_sq = np.trapezoid(raw**2, xi) / self.L
+        object.__setattr__(self, "norm", 1.0 / math.sqrt(mean_sq))
+
+    @property
+    def beta(self) -> float:
+        return self.beta_l / self.L
+
+    def _raw(self, xi: np.ndarray) -> np.ndarray:
+        b, h = self.beta, self.beta_l / 2
+        return math.cosh(h) * np.cos(b * xi) + math.cos(h) * np.cosh(b * xi)
+
+    def shape(self, xi: np.ndarray | float) -> np.ndarray:
+        return self.norm * self._raw(np.asarray(xi, dtype=float))
+
+    def slope(self, xi: np.ndarray | float) -> np.ndarray:
+        b, h = self.beta, self.beta_l / 2
+        xi = np.asarray(xi, dtype=float)
+        return self.norm * b * (-math.cosh(h) * np.sin(b * xi) + math.cos(h) * np.sinh(b * xi))
+
+    def angular_frequency(self, EI: float, mass: float) -> float:
+        return self.beta_l**2 * math.sqrt(EI / (mass * self.L**3))
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """Mass, damping, stiffness and input matrices of one model variant."""
+
+    params: VehicleParams
+    carbody: str = "flexible"
+    suspension: str = "A"
+    track: str = "rigid"
+
+    def __post_init__(self) -> None:
+        if self.carbody not in CARBODY_MODELS:
+            raise AnalysisError(f"unknown carbody model {self.carbody!r}; choose rigid or flexible")
+        if self.suspension not in SUSPENSION_MODELS:
+            raise AnalysisError(f"unknown suspension model {self.suspension!r}; choose A, B, C or D")
+        if self.track not in TRACK_MODELS:
+            raise AnalysisError(f"unknown track model {self.track!r}; choose rigid or elastic")
+
+    # --- geometry -----------------------------------------------------------------------
+    @property
+    def flexible(self) -> bool:
+        return self.carbody == "flexible"
+
+    @cached_property
+    def mode(self) -> FreeFreeMode:
+        return FreeFreeMode(self.params.L)
+
+    @cached_property
+    def wheelset_x(self) -> np.ndarray:
+        p = self.params
+        return np.array([p.a_c + p.a_b, p.a_c - p.a_b, -p.a_c + p.a_b, -p.a_c - p.a_b])
+
+    @cached_property
+    def wheelset_offsets_m(self) -> np.ndarray:
+        """Distance of each wheelset behind the leading one: 0, 2a_b, 2a_c, 2(a_c + a_b)."""
+        return self.wheelset_x[0] - self.wheelset_x
+
+    @cached_property
+    def coordinates(self) -> tuple[str, ...]:
+        names = ["z_c", "theta_c"] + (["q"] if self.flexible else [])
+        names += ["z_b1", "theta_b1", "z_b2", "theta_b2"]
+        if self.track == "elastic":
+            names += [f"z_o{j}" for j in range(1, 5)] + [f"z_s{j}" for j in range(1, 5)]
+        return tuple(names)
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.coordinates)
+
+    def _idx(self, name: str) -> int:
+        return self.coordinates.index(name)
+
+    @cached_property
+    def bending_free_free_hz(self) -> float:
+        """Bending frequency of the free-free carbody alone (the thesis's Table 3.1 number)."""
+        return self.mode.angular_frequency(self.params.EI, self.params.m_c) / (2 * math.pi)
+
+    # --- matrices -----------------------------------------------------------------------
+    @cached_property
+    def _matrices(self) -> tuple[np.ndarray, ...]:
+        p = self.params
+        n = self.n_dof
+        M = np.zeros((n, n))
+        K = np.zeros((n, n))
+        C = np.zeros((n, n))
+        Ke = np.zeros((n, 4))
+        Ce = np.zeros((n, 4))
+
+        def add(k: float, c: float, b: dict[str, float], e: np.ndarray | None = None) -> None:
+            bv = np.zeros(n)
+            for name, val in b.items():
+                bv[self._idx(name)] += val
+            K[:] += k * np.outer(bv, bv)
+            C[:] += c * np.outer(bv, bv)
+            if e is not None:
+                Ke[:] += k * np.outer(bv, e)
+                Ce[:] += c * np.outer(bv, e)
+
+        M[self._idx("z_c"), self._idx("z_c")] = p.m_c
+        M[self._idx("theta_c"), self._idx("theta_c")] = p.J_c
+        if self.flexible:
+            iq = self._idx("q")
+            M[iq, iq] = p.m_c  # modal mass (normalisation of FreeFreeMode)
+            w_b = self.mode.angular_frequency(p.EI, p.m_c)
+            K[iq, iq] += p.m_c * w_b**2
+            C[iq, iq] += 2 * p.zeta_structural * w_b * p.m_c
+        for i, xb in ((1, p.a_c), (2, -p.a_c)):
+            M[self._idx(f"z_b{i}"), self._idx(f"z_b{i}")] = p.m_b
+            M[self._idx(f"theta_b{i}"), self._idx(f"theta_b{i}")] = p.J_b
+            shape = float(self.mode.shape(xb)) if self.flexible else 0.0
+            slope = float(self.mode.slope(xb)) if self.flexible else 0.0
+            # secondary vertical (all models)
+            b = {"z_c": 1.0, "theta_c": xb, f"z_b{i}": -1.0}
+            if self.flexible:
+                b["q"] = shape
+            add(2 * p.k_zc, 2 * p.c_zc, b)
+            if self.suspension in ("B", "D"):
+                b = {"theta_c": 1.0, f"theta_b{i}": -1.0}
+                if self.flexible:
+                    b["q"] = slope
+                add(2 * p.k_thc, 2 * p.c_thc, b)
+            if self.suspension in ("C", "D"):
+                b = {"theta_c": p.h_c, f"theta_b{i}": p.h_b}
+                if self.flexible:
+                    b["q"] = p.h_c * slope
+                add(2 * p.k_xc, 2 * p.c_xc, b)
+        for j in range(4):
+            i = 1 if j < 2 else 2
+            lever = p.a_b if j % 2 == 0 else -p.a_b
+            e = np.zeros(4)
+            b = {f"z_b{i}": 1.0, f"theta_b{i}": lever}
+            if self.track == "rigid":
+                e[j] = 1.0
+                add(2 * p.k_zb, 2 * p.c_zb, b, e)
+            else:
+                b[f"z_o{j + 1}"] = -1.0
+                add(2 * p.k_zb, 2 * p.c_zb, b)
+                io, is_ = self._idx(f"z_o{j + 1}"), self._idx(f"z_s{j + 1}")
+                M[io, io] = p.m_o
+                M[is_, is_] = p.m_s
+                e[j] = 1.0
+                add(2 * p.k_H, 0.0, {f"z_o{j + 1}": 1.0, f"z_s{j + 1}": -1.0}, e)
+                add(2 * p.k_zs, 2 * p.c_zs, {f"z_s{j + 1}": 1.0})
+        return M, C, K, Ke, Ce
+
+    @property
+    def M(self) -> np.ndarray:
+        return self._matrices[0]
+
+    @property
+    def C(self) -> np.ndarray:
+        return self._matrices[1]
+
+    @property
+    def K(self) -> np.ndarray:
+        return self._matrices[2]
+
+    @property
+    def K_input(self) -> np.ndarray:
+        return self._matrices[3]
+
+    @property
+    def C_input(self) -> np.ndarray:
+        return self._matrices[4]
+
+    def output_row(self, x_m: float) -> np.ndarray:
+        """Row r with u(x) = r·x (carbody vertical displacement at x from the centre)."""
+        p = self.params
+        if not math.isfinite(x_m) or abs(x_m) > p.L / 2 + 1e-9:
+            raise AnalysisError(f"point x = {x_m:g} m is outside the carbody (|x| <= L/2 = {p.L / 2:g} m)")
+        r = np.zeros(self.n_dof)
+        r[self._idx("z_c")] = 1.0
+        r[self._idx("theta_c")] = x_m
+        if self.flexible:
+            r[self._idx("q")] = float(self.mode.shape(x_m))
+        return r
+
+    def output_rows(self, points_m) -> np.ndarray:
+        return np.array([self.output_row(float(x)) for x in np.atleast_1d(points_m)])
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray]:
+        """State matrix A (2n × 2n) for state [x, ẋ] (for eigenvalues)."""
+        n = self.n_dof
+        minv = np.linalg.inv(self.M)
+        A = np.zeros((2 * n, 2 * n))
+        A[:n, n:] = np.eye(n)
+        A[n:, :n] = -minv @ self.K
+        A[n:, n:] = -minv @ self.C
+        return A, minv

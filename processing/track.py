@@ -1,0 +1,207 @@
+"""Vertical track irregularity (longitudinal level): PSDs and random profiles in space.
+
+Spectra (domain-facts §5), one-sided in Ω ≥ 0, Ω in rad/m, S in m²/(rad/m):
+
+- ORE B176 (ERRI): ``S(Ω) = A Ω_c² / ((Ω² + Ω_r²)(Ω² + Ω_c²))``, low level A = 4.032·10⁻⁷ m·rad,
+  high level A = 1.080·10⁻⁶ m·rad, Ω_c = 0.8246, Ω_r = 0.0206 rad/m.
+- FRA classes 1–6: ``S(Ω) = 0.25 A_v Ω_c² / (Ω² (Ω² + Ω_c²))``, A_v in cm²·rad/m.
+
+At speed V the temporal PSD per hertz is ``G_f(f) = 2π S(2πf/V) / V`` (m²/Hz).
+
+:class:`TrackProfile` draws a seeded random profile η(s) with exactly that spectrum, generated
+lazily in chunks of distance by the exact discretisation of a shaping filter (so a 225-km route
+never needs to exist in memory, and chunk boundaries are seamless).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+__all__ = [
+    "TRACK_SPECTRA",
+    "TrackSpectrum",
+    "track_spectrum",
+    "spatial_psd",
+    "temporal_psd_per_hz",
+    "TrackProfile",
+]
+
+# FRA class coefficients A_v in cm²·rad/m (classes 1..6), domain-facts §5.
+_FRA_AV_CM2 = (1.2107, 1.0181, 0.6816, 0.5376, 0.2095, 0.0339)
+_FRA_OMEGA_C = 0.8245
+_ORE_OMEGA_C = 0.8246
+_ORE_OMEGA_R = 0.0206
+
+
+@dataclass(frozen=True)
+class TrackSpectrum:
+    """Rational spatial PSD ``S(Ω) = gain·Ω_c² / ((Ω² + Ω_r²)(Ω² + Ω_c²))`` in m²/(rad/m).
+
+    ``omega_r = 0`` is the FRA form (Ω⁻⁴ … Ω⁻² at long wavelengths). ``gain`` is A for ORE and
+    0.25·A_v (in m²·rad/m) for FRA.
+    """
+
+    name: str
+    gain: float
+    omega_c: float
+    omega_r: float
+    source: str
+
+    def psd(self, omega: np.ndarray) -> np.ndarray:
+        omega = np.asarray(omega, dtype=float)
+        with np.errstate(divide="ignore"):
+            return self.gain * self.omega_c**2 / ((omega**2 + self.omega_r**2) * (omega**2 + self.omega_c**2))
+
+
+def _build_spectra() -> dict[str, TrackSpectrum]:
+    out = {
+        "ORE_B176_low": TrackSpectrum("ORE_B176_low", 4.032e-7, _ORE_OMEGA_C, _ORE_OMEGA_R, "ORE B176 low level (domain-facts §5)"),
+        "ORE_B176_high": TrackSpectrum("ORE_B176_high", 1.080e-6, _ORE_OMEGA_C, _ORE_OMEGA_R, "ORE B176 high level (domain-facts §5)"),
+    }
+    for k, av in enumerate(_FRA_AV_CM2, start=1):
+        out[f"FRA_{k}"] = TrackSpectrum(f"FRA_{k}", 0.25 * av * 1e-4, _FRA_OMEGA_C, 0.0, f"FRA class {k} (domain-facts §5)")
+    return out
+
+
+TRACK_SPECTRA: dict[str, TrackSpectrum] = _build_spectra()
+
+
+def track_spectrum(name: str) -> TrackSpectrum:
+    """Look up a spectrum by name: ``ORE_B176_low``, ``ORE_B176_high``, ``FRA_1`` … ``FRA_6``."""
+    try:
+        return TRACK_SPECTRA[name]
+    except KeyError:
+        raise ValueError(f"unknown track spectrum {name!r}; known: {', '.join(TRACK_SPECTRA)}") from None
+
+
+def spatial_psd(omega: np.ndarray, name: str) -> np.ndarray:
+    """One-sided spatial PSD S(Ω) in m²/(rad/m), Ω in rad/m."""
+    return track_spectrum(name).psd(omega)
+
+
+def temporal_psd_per_hz(f: np.ndarray, speed_mps: float | np.ndarray, name: str) -> np.ndarray:
+    """One-sided temporal PSD per hertz G_f(f) = 2π S(2πf/V)/V in m²/Hz at speed V (m/s > 0).
+
+    ``f`` and ``speed_mps`` broadcast against each other.
+    """
+    v = np.asarray(speed_mps, dtype=float)
+    if np.any(~np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError("a track PSD in time needs a speed > 0")
+    f = np.asarray(f, dtype=float)
+    return 2 * np.pi * spatial_psd(2 * np.pi * f / v, name) / v
+
+
+class TrackProfile:
+    """Seeded random vertical profile η(s) (m) with one-sided spatial PSD ``spectrum``.
+
+    The profile is white noise through the shaping filter ``H(p) = Ω_c/((p + Ω_r)(p + Ω_c))``
+    (``|H|²·gain = S``), discretised exactly on a grid of step ``dx_m`` (Van Loan), so the
+    covariance at grid points is exact and chunks join without seams. For the FRA form
+    (Ω_r = 0, a random walk at very long wavelengths) ``omega_r_floor`` (default 0.002 rad/m,
+    wavelengths > 3 km, below 0.003 Hz at 30 m/s) keeps the variance finite; it changes nothing
+    a vehicle feels.
+
+    ``elevation(s)`` interpolates linearly between grid points. Distances must not go back more
+    than ``keep_behind_m`` behind the largest distance requested so far (the train does not
+    reverse); older chunks are dropped.
+    """
+
+    def __init__(
+        self,
+        spectrum: str | TrackSpectrum = "ORE_B176_low",
+        *,
+        seed: int = 1,
+        dx_m: float = 0.05,
+        chunk_m: float = 500.0,
+        start_m: float = -100.0,
+        keep_behind_m: float = 200.0,
+        omega_r_floor: float = 0.002,
+    ) -> None:
+        self.spectrum = track_spectrum(spectrum) if isinstance(spectrum, str) else spectrum
+        if dx_m <= 0 or chunk_m < 10 * dx_m:
+            raise ValueError("profile step must be > 0 and the chunk at least 10 steps")
+        self.dx_m = float(dx_m)
+        self._n_chunk = int(round(chunk_m / dx_m))
+        self._keep_behind = float(keep_behind_m)
+        self._rng = np.random.default_rng(seed)
+        om_r = max(self.spectrum.omega_r, omega_r_floor)
+        om_c = self.spectrum.omega_c
+        self._omega_r = om_r
+        # x' = A x + B w, η = Cx; H(p) = Ω_c / ((p + Ω_r)(p + Ω_c)).
+        a = np.array([[0.0, 1.0], [-om_r * om_c, -(om_r + om_c)]])
+        b = np.array([[0.0], [om_c]])
+        self._c = np.array([1.0, 0.0])
+        # White noise intensity q (E[w(s)w(s')] = q δ(s − s')) giving the one-sided PSD
+        # gain·|H|²: two-sided density gain/2 per rad/m, R(0) = ∫ over ±Ω, q = 2π·gain/2.
+        q = math.pi * self.spectrum.gain
+        n = 2
+        vl = np.zeros((2 * n, 2 * n))
+        vl[:n, :n] = -a
+        vl[:n, n:] = q * (b @ b.T)
+        vl[n:, n:] = a.T
+        e = scipy.linalg.expm(vl * self.dx_m)
+        self._phi = e[n:, n:].T
+        qd = self._phi @ e[:n, n:]
+        self._chol = np.linalg.cholesky(0.5 * (qd + qd.T) + 1e-300 * np.eye(n))
+        p_inf = scipy.linalg.solve_continuous_lyapunov(a, -q * (b @ b.T))
+        self._state = np.linalg.cholesky(p_inf) @ self._rng.standard_normal(n)
+        self._s0 = float(start_m)  # distance of self._values[0]
+        self._values = np.empty(0)
+        self._extend_to(self._s0)
+
+    @property
+    def variance_m2(self) -> float:
+        """Variance of η implied by the (floored) shaping filter."""
+        om_r, om_c = self._omega_r, self.spectrum.omega_c
+        return self.spectrum.gain * om_c * math.pi / (2 * om_r * (om_r + om_c))
+
+    def _generate(self, n: int) -> np.ndarray:
+        w = self._rng.standard_normal((n, 2)) @ self._chol.T
+        out = np.empty(n)
+        # x[k+1] = Φ x[k] + w[k] in Φ's eigenbasis: two first-order recursions, one lfilter
+        # call each (no Python loop per grid point).
+        lam, vec = np.linalg.eig(self._phi)
+        vinv = np.linalg.inv(vec)
+        wm = w @ vinv.T  # noise in modal coordinates
+        z0 = vinv @ self._state
+        states = np.empty((n, 2), dtype=complex)
+        for i in range(2):
+            y, _ = scipy.signal.lfilter([1.0], [1.0, -lam[i]], wm[:, i], zi=[lam[i] * z0[i]])
+            states[:, i] = y
+        x = (states @ vec.T).real
+        out[:] = x @ self._c
+        self._state = x[-1]
+        return out
+
+    def _extend_to(self, s_max: float) -> None:
+        while self._s0 + (self._values.size - 1) * self.dx_m < s_max + self.dx_m:
+            self._values = np.concatenate([self._values, self._generate(self._n_chunk)])
+
+    def _drop_before(self, s_min: float) -> None:
+        k = int((s_min - self._s0) // self.dx_m) - 1
+        if k > self._n_chunk:
+            self._values = self._values[k:]
+            self._s0 += k * self.dx_m
+
+    def elevation(self, s_m: np.ndarray) -> np.ndarray:
+        """η(s) in metres at distances ``s_m`` (any shape), linear between grid points."""
+        s = np.asarray(s_m, dtype=float)
+        if s.size == 0:
+            return np.zeros_like(s)
+        lo, hi = float(np.min(s)), float(np.max(s))
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError("distance must be finite")
+        if lo < self._s0:
+            raise ValueError(f"track profile requested at {lo:.2f} m, before the retained start {self._s0:.2f} m")
+        self._extend_to(hi)
+        pos = (s - self._s0) / self.dx_m
+        i = np.minimum(pos.astype(np.int64), self._values.size - 2)
+        frac = pos - i
+        out = self._values[i] * (1.0 - frac) + self._values[i + 1] * frac
+        self._drop_before(hi - self._keep_behind)
+        return out

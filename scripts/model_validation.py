@@ -1,0 +1,256 @@
+"""Generate docs/model-validation.md: the vehicle model against the thesis's numbers.
+
+Run: ``.venv/bin/python scripts/model_validation.py`` (writes the page) or ``--check``
+(exit 1 if the page is out of date; tests/model/test_validation_doc.py does the same).
+Everything on the page is computed here from the shipped parameter sets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import scipy.signal
+
+from processing.model.matrices import VehicleModel
+from processing.model.params import load_params
+from processing.model.response import find_mode, modes, response_peak_hz, rms_vs_speed, subsystem_frequencies
+from processing.model.simulate import ModelWaveform
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "model-validation.md"
+TRACK = "ORE_B176_low"
+BAND = (0.1, 20.0)
+
+
+def _dev(model_value: float, thesis: float) -> str:
+    return f"{(model_value / thesis - 1) * 100:+.1f} %"
+
+
+def _f(ms, prefix: str, which: int = 0) -> float:
+    return [m.frequency_hz for m in ms if m.name.startswith(prefix)][which]
+
+
+def _eigen_section(ref) -> list[str]:
+    out = ["## 1. Eigenfrequencies (reference set)", "",
+           "Coupled = eigenvalues |λ|/2π of the full damped model (flexible carbody, rigid track); "
+           "subsystem = the uncoupled formulas of `subsystem_frequencies` (free-free bending, bogie on "
+           "its suspension with the carbody fixed, ...). The issue's tolerance is 2 %.", "",
+           "| mode | suspension | thesis (Hz) | coupled (Hz) | dev. | subsystem (Hz) | dev. |",
+           "|---|---|---|---|---|---|---|"]
+    targets = [("carbody bounce", 1.17, "AB"), ("carbody pitch", 1.46, "AB"), ("carbody bending", 8.00, "AB"),
+               ("bogie bounce", 6.65, "AB"), ("bogie pitch", 9.63, "AB"),
+               ("carbody bounce", 1.17, "CD"), ("carbody pitch", 1.73, "CD"), ("carbody bending", 8.00, "CD"),
+               ("bogie bounce", 6.65, "CD"), ("bogie pitch", 9.63, "CD")]
+    for name, thesis, group in targets:
+        for susp in group:
+            model = VehicleModel(ref, "flexible", susp)
+            ms = modes(model)
+            vals = [m.frequency_hz for m in ms if m.name.startswith(name)]
+            coupled = "/".join(f"{v:.3f}" for v in vals)
+            worst = max(vals, key=lambda v: abs(v / thesis - 1))
+            sub = subsystem_frequencies(model)[name]
+            out.append(f"| {name} | {susp} | {thesis:.2f} | {coupled} | {_dev(worst, thesis)} | {sub:.3f} | {_dev(sub, thesis)} |")
+    out += ["",
+            "Reading: with suspensions A and B every coupled frequency is within 2 % (bogie pitch with B: "
+            "+1.8 %, the rotational spring stiffens it). With C and D the thesis's bending 8.00 Hz and "
+            "bogie pitch 9.63 Hz are the subsystem values (the free-free beam, the bogie on its primary "
+            "suspension): in the coupled model the longitudinal rods, h_c below the neutral axis and "
+            "h_b above the bogie's centre of mass, also resist the bending slope and the bogie pitch, "
+            "so those two coupled frequencies rise (bending about +4 %, bogie pitch +8 to +10 %). The thesis itself says the rods couple "
+            "bending and bogie pitch (section 7.5), so its table lists the uncoupled numbers. The "
+            "tests check the coupled values where the thesis's numbers are coupled (bounce, pitch, "
+            "bogie bounce) and the subsystem values for bending and bogie pitch with C/D.", ""]
+    return out
+
+
+def _table_3_1(ref) -> list[str]:
+    out = ["## 2. Bending frequency against bending stiffness (Table 3.1)", "",
+           "| EI (N·m²) | thesis (Hz) | free-free (Hz) | coupled, A (Hz) | dev. coupled |", "|---|---|---|---|---|"]
+    for ei, thesis in ((1.776e9, 6.0), (3.158e9, 8.0), (4.934e9, 10.0)):
+        model = VehicleModel(ref.replace(EI=ei), "flexible", "A")
+        c = find_mode(modes(model), "carbody bending").frequency_hz
+        out.append(f"| {ei:.4g} | {thesis:.0f} | {model.bending_free_free_hz:.3f} | {c:.3f} | {_dev(c, thesis)} |")
+    out += ["", "The thesis's numbers are exactly the free-free beam (m_c·L³ fixed by them); the "
+            "secondary suspension adds about 0.1 % in the coupled model.", ""]
+    return out
+
+
+def _kxc(ref) -> list[str]:
+    out = ["## 3. Carbody pitch against the longitudinal stiffness (model C, section 4.3)", "",
+           "Thesis: 1.72 / 1.81 / 1.89 Hz, read from the PSD above bogie 1 at 200 km/h. "
+           "h_c = 1.36 m and h_b = 0.235 m were fitted to these three numbers (two parameters).", "",
+           "| k_xc (MN/m) | thesis (Hz) | coupled eigen (Hz) | dev. | PSD peak above bogie 1, 200 km/h (Hz) |",
+           "|---|---|---|---|---|"]
+    for kxc, thesis in ((10e6, 1.72), (15e6, 1.81), (20e6, 1.89)):
+        model = VehicleModel(ref.replace(k_xc=kxc), "flexible", "C")
+        f = find_mode(modes(model), "carbody pitch").frequency_hz
+        peak = response_peak_hz(model, (1.3, 2.5), 200 / 3.6, ref.a_c, track=TRACK)
+        out.append(f"| {kxc / 1e6:.0f} | {thesis:.2f} | {f:.3f} | {_dev(f, thesis)} | {peak:.3f} |")
+    out += ["", "The PSD peak differs from the eigenfrequency by damping, geometric filtering and the "
+            "slope of the track spectrum; the fit used the eigenfrequency.", ""]
+    return out
+
+
+def _other_modes(ref) -> list[str]:
+    model = VehicleModel(ref, "flexible", "C", "elastic")
+    ws = _f(modes(model), "wheelset on track")
+    m6 = VehicleModel(ref, "flexible", "A")
+    idx = [m6.coordinates.index(c) for c in ("z_c", "theta_c", "q")]
+    K, M = m6.K[np.ix_(idx, idx)], m6.M[np.ix_(idx, idx)]
+    f6 = np.sqrt(np.sort(np.linalg.eigvals(np.linalg.solve(M, K)).real)) / (2 * np.pi)
+    return ["## 4. Elastic track and the carbody alone", "",
+            "| quantity | thesis (Hz) | model (Hz) | dev. |", "|---|---|---|---|",
+            f"| wheelset on track, elastic track, model C | 43 | {ws:.2f} | {_dev(ws, 43.0)} |",
+            f"| carbody on secondary suspension alone, bounce (ch. 6) | 1.328 | {f6[0]:.3f} | {_dev(f6[0], 1.328)} |",
+            f"| carbody on secondary suspension alone, bending (ch. 6) | 8.058 | {f6[2]:.3f} | {_dev(f6[2], 8.058)} |",
+            "",
+            "The 43 Hz mode is fitted: m_o = 1400 kg, 2k_H = 1.5 GN/m, m_s = 350 kg are [GUESS]es and "
+            "k_zs = 66.5 MN/m per unit was solved for 43.0 Hz. The chapter 6 pair is NOT fitted: it is an "
+            "independent check of k_zc (coupled fit) and of the beam and support geometry.", ""]
+
+
+def _rms(params, susp, v, points, track_model="rigid"):
+    return rms_vs_speed(VehicleModel(params, "flexible", susp, track_model), v, points, track=TRACK, band_hz=BAND).rms
+
+
+def _rms_section(ref) -> list[str]:
+    v = np.array([165.0, 250.0]) / 3.6
+    pts = (0.0, ref.a_c)
+    a, c, d = _rms(ref, "A", v, pts), _rms(ref, "C", v, pts), _rms(ref, "D", v, pts)
+    c0 = _rms(ref.replace(c_xc=0.0), "C", v, pts)
+    out = [f"## 5. r.m.s. comparisons (domain-facts §6), track {TRACK}, band {BAND[0]:g}–{BAND[1]:g} Hz", "",
+           "r.m.s. of the vertical acceleration from the predicted PSD; flexible carbody, rigid track "
+           "unless said. c_xc = 50 kN·s/m was fitted to the four C-vs-A ratios (one parameter, four "
+           "numbers); the column c_xc = 0 shows the model without that fit.", "",
+           "| comparison | thesis | model | c_xc = 0 |", "|---|---|---|---|"]
+    for i, kmh in enumerate((165, 250)):
+        for j, where in enumerate(("mid-carbody", "above bogie 1")):
+            thesis = {(0, 0): "+140 %", (1, 0): "+47 %", (0, 1): "+4.9 %", (1, 1): "+18.5 %"}[(i, j)]
+            out.append(f"| C vs A, {where}, {kmh} km/h | {thesis} | {(c[i, j] / a[i, j] - 1) * 100:+.1f} % | "
+                       f"{(c0[i, j] / a[i, j] - 1) * 100:+.1f} % |")
+    for i, kmh in enumerate((165, 250)):
+        out.append(f"| D vs C, mid-carbody, {kmh} km/h | \"not significantly different\" | {(d[i, 0] / c[i, 0] - 1) * 100:+.1f} % | |")
+    d3 = _rms(ref.replace(k_thc=300e3), "D", v, (0.0,))
+    c20 = _rms(ref.replace(k_xc=20e6), "C", v, (0.0,))
+    th_d = {0: ("0.20", "0.19"), 1: ("0.33", "0.32")}
+    th_c = {0: ("0.22", "0.32"), 1: ("0.34", "0.52")}
+    for i, kmh in enumerate((165, 250)):
+        out.append(f"| D, k_θc 128 → 300 kN·m/rad, mid, {kmh} km/h (m/s²) | {th_d[i][0]} → {th_d[i][1]} | "
+                   f"{d[i, 0]:.3f} → {d3[i, 0]:.3f} ({(d3[i, 0] / d[i, 0] - 1) * 100:+.1f} %) | |")
+    for i, kmh in enumerate((165, 250)):
+        out.append(f"| C, k_xc 10 → 20 MN/m, mid, {kmh} km/h (m/s²) | {th_c[i][0]} → {th_c[i][1]} | "
+                   f"{c[i, 0]:.3f} → {c20[i, 0]:.3f} ({(c20[i, 0] / c[i, 0] - 1) * 100:+.1f} %) | |")
+    vs = np.arange(20.0, 251.0, 10.0) / 3.6
+    rig = _rms(ref, "C", vs, pts)
+    ela = _rms(ref, "C", vs, pts, "elastic")
+    ratio = ela / rig - 1
+    k = int(np.argmax(ratio[:, 0]))
+    out.append(f"| elastic vs rigid track, model C, mid-carbody, max over 20–250 km/h | ≤ +4 % | "
+               f"{ratio[k, 0] * 100:+.2f} % at {vs[k] * 3.6:.0f} km/h | |")
+    kb = int(np.argmax(ratio[:, 1]))
+    out.append(f"| elastic vs rigid track, model C, above bogie 1, max | \"increases only at the middle\" | "
+               f"{ratio[kb, 1] * 100:+.2f} % at {vs[kb] * 3.6:.0f} km/h | |")
+    out += ["",
+            "Where the model disagrees:",
+            "",
+            f"- **Absolute levels** are {((c[0, 0] / 0.22) - 1) * 100:+.0f} % (model C, 165 km/h) to "
+            f"{((d[1, 0] / 0.33) - 1) * 100:+.0f} % (model D, 250 km/h) above the thesis's. The ratios "
+            "match better than the levels, so the likely cause is the track: which spectrum and level the "
+            "thesis used is not stated in the summary (ORE B176 low level is assumed here; an r.m.s. "
+            "scales with √A), and the integration band.",
+            f"- **k_xc 10 → 20 MN/m** raises the mid-carbody r.m.s. by {(c20[0, 0] / c[0, 0] - 1) * 100:.0f} % / "
+            f"{(c20[1, 0] / c[1, 0] - 1) * 100:.0f} % against the thesis's +45 % / +53 %. The stiffer rods "
+            "act through h_c on the bending slope. h_c and h_b were fitted to the pitch frequencies and "
+            "c_xc to the C/A ratios, so nothing is left to fit this one: the likely cause is the rod "
+            "geometry and damping (h_c, h_b, c_xc, all unpublished) — e.g. a larger h_c with a smaller "
+            "h_b would give the same pitch and a stronger k_xc effect on the bending. Not tuned away.",
+            "- **Elastic track above the bogie**: the model also shows a small rise there (the thesis "
+            "reports rises only at the middle); it depends on the [GUESS]ed wheelset and track masses.",
+            ""]
+    return out
+
+
+def _series_21_76() -> list[str]:
+    p = load_params("series_21_76")
+    model = VehicleModel(p, "flexible", "A")
+    ms = modes(model)
+    out = ["## 6. Series 21-76 set (params/series_21_76.toml)", "",
+           "Calibrated on the coupled natural frequencies (k_zc and k_zb by one factor, EI). Measured "
+           "(thesis 8.2.3): bounce 1.75 Hz, bending 8.45 Hz at mid-carbody.", "",
+           "| mode | frequency (Hz) | damping ratio |", "|---|---|---|"]
+    for m in ms:
+        out.append(f"| {m.name} | {m.frequency_hz:.3f} | {m.damping_ratio:.3f} |")
+    out += ["", "Peak of the predicted mid-carbody acceleration PSD (what a spectrum shows) against "
+            "speed. Geometric filtering by the 19-m and 2.56-m wheelbases pulls the peaks off the "
+            "natural frequencies at some speeds (mid-carbody: |cos(ω a_c/V) cos(ω a_b/V)|).", "",
+            "| speed (km/h) | bounce peak (Hz) | bending peak (Hz) |", "|---|---|---|"]
+    for kmh in (30, 40, 50, 60, 80, 100, 110, 120, 140, 160):
+        b = response_peak_hz(model, (0.8, 2.5), kmh / 3.6, 0.0, track=TRACK)
+        e = response_peak_hz(model, (6.0, 12.0), kmh / 3.6, 0.0, track=TRACK)
+        out.append(f"| {kmh} | {b:.3f} | {e:.3f} |")
+    out += ["", "Simulated check (ModelWaveform, seed 1, 512 S/s, 120 s at constant speed, Welch "
+            "Δf = 0.1 Hz, quadratic interpolation on the log-PSD):", "",
+            "| speed (km/h) | bounce found (Hz) | predicted peak | natural | bending found (Hz) | predicted peak | natural |",
+            "|---|---|---|---|---|---|---|"]
+    fs = 512.0
+    for kmh in (100, 140):
+        w = ModelWaveform(p, fs, seed=1)
+        v = kmh / 3.6
+        n = int(120 * fs)
+        t = np.arange(n) / fs
+        a = np.hstack([w.next_block(t[i:i + 51], np.full(t[i:i + 51].size, v), v * t[i:i + 51]) for i in range(0, n, 51)])[0]
+        f, pxx = scipy.signal.welch(a, fs=fs, nperseg=int(10 * fs))
+
+        def peak(lo, hi):
+            sel = np.flatnonzero((f >= lo) & (f <= hi))
+            k = sel[np.argmax(pxx[sel])]
+            x, y, z = np.log(pxx[k - 1:k + 2])
+            return (k + 0.5 * (x - z) / (x - 2 * y + z)) * (f[1] - f[0])
+
+        out.append(f"| {kmh} | {peak(0.8, 2.5):.3f} | {w.predicted_peak_hz('bounce', kmh):.3f} | "
+                   f"{find_mode(ms, 'carbody bounce').frequency_hz:.3f} | {peak(6.0, 12.0):.3f} | "
+                   f"{w.predicted_peak_hz('bending', kmh):.3f} | {find_mode(ms, 'carbody bending').frequency_hz:.3f} |")
+    out += ["", "The analysis of a simulated run should compare its peaks with the *predicted peak* at the "
+            "run's speed (`ModelWaveform.predicted_peak_hz`, `describe()['bounce_peak_hz']` at "
+            "100 km/h); the natural frequencies agree with it within about 0.1 Hz at 100–140 km/h but "
+            "not at every speed (e.g. 80 km/h).", ""]
+    return out
+
+
+def render() -> str:
+    ref = load_params("reference")
+    lines = ["# Vehicle model validation", "",
+             "Generated by `scripts/model_validation.py` from the shipped parameter sets — do not edit by "
+             "hand; `tests/model/test_validation_doc.py` fails when this page is out of date. Thesis "
+             "values: domain-facts §6 and the thesis chapters 3–7. Model: `processing.model` "
+             "(docs/model.md).", ""]
+    lines += _eigen_section(ref)
+    lines += _table_3_1(ref)
+    lines += _kxc(ref)
+    lines += _other_modes(ref)
+    lines += _rms_section(ref)
+    lines += _series_21_76()
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if docs/model-validation.md is out of date")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.check:
+        current = DOC.read_text(encoding="utf-8") if DOC.exists() else ""
+        if current != text:
+            print(f"{DOC} is out of date; run scripts/model_validation.py", file=sys.stderr)
+            return 1
+        return 0
+    DOC.parent.mkdir(parents=True, exist_ok=True)
+    DOC.write_text(text, encoding="utf-8")
+    print(f"wrote {DOC}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
