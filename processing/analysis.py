@@ -1,10 +1,17 @@
-"""The analysis of a recording: 20-s sequences, their speed, r.m.s., PSD and the bounce and
-bending peaks, then statistics per speed bin (thesis §8.2.3).
+"""The analysis of a recording: 20-s sequences, their speed, r.m.s., PSD, the bounce and
+bending peaks, comfort, then statistics per speed bin (thesis §8.2.3). Fields: docs/analysis.md.
 
 Streaming: acceleration is read block by block and cut into sequences as it comes; only each
-sequence's PSD up to ``psd_max_hz`` is kept, so memory does not grow with the sample rate.
-No sequence spans a gap: a gap (or the end) closes the sequence in progress, which is kept
-(flagged ``too_short``) if it is shorter than ``sequence_s``.
+sequence's PSD up to ``psd_max_hz`` and a few numbers are kept, so memory does not grow with
+the recording's length or (beyond one sequence) its sample rate. No sequence spans a gap: a
+gap (or the end) closes the sequence in progress, which is kept (flagged ``too_short``, and
+``gap`` when a gap closed it) if it is shorter than ``sequence_s``.
+
+Measurement chain: the NI 9233's AC coupling and the sensor's low-frequency roll-off attenuate
+the 1–2 Hz band. With ``chain_correction`` the PSD (so peaks, bins, band and Wb r.m.s.,
+comfort) is divided by the chain's |H|², from the corner frequencies recorded with the channel
+or documented defaults; ``Analysis.chain`` says what was applied and where each value came from.
+``rms_ms2`` is always the r.m.s. of the recorded samples themselves.
 """
 
 from __future__ import annotations
@@ -14,23 +21,35 @@ import datetime as dt
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
+from logger import format as fmt
 from logger.reader import Recording
 
 from . import AnalysisError
-from .spectra import find_peak, rms, welch_psd
+from .comfort import ComfortZone, n_mvz, running_rms, sperling_wz, wb_weighted
+from .spectra import amplitude_spectrum, chain_power_gain, find_peak, welch_psd
 from .speed import speed_track
+from .weighting import weighted_rms_from_psd
 
 log = logging.getLogger(__name__)
 
-FLAGS = ("speed_unknown", "speed_varying", "standstill", "too_short", "clipping")
+FLAGS = ("speed_unknown", "speed_varying", "standstill", "too_short", "gap", "clipping")
+
+#: Default −3 dB corner of the NI 9233's AC coupling (domain-facts §1: about 0.5 Hz,
+#: **unconfirmed**) when the channel's metadata does not record one.
+DEFAULT_AC_COUPLING_HZ = 0.5
+#: Default first-order corner standing for the B&K 4514's low-frequency roll-off when the
+#: channel records none: **derived** from its "1 Hz – 10 kHz (±10 %)" range (domain-facts §1,
+#: unconfirmed): a first-order high-pass that is −10 % at 1 Hz has its corner at 0.484 Hz.
+DEFAULT_SENSOR_HIGHPASS_HZ = 0.484
 
 
 @dataclass(frozen=True)
 class AnalysisConfig:
-    channel: str = ""  # "" = the first channel of the recording
+    channel: str = ""  # "" = the first channel of the recording that has samples
     sequence_s: float = 20.0
     df_hz: float = 0.1
     psd_max_hz: float = 50.0
@@ -38,15 +57,44 @@ class AnalysisConfig:
     bending_band_hz: tuple[float, float] = (6.0, 12.0)
     # Half-widths of the least-squares parabola through the log PSD around each peak: the bounce
     # is broad (ζ ≈ 0.12 → half-power width ≈ 0.4 Hz), the bending narrow (ζ ≈ 0.02 → 0.3 Hz).
-    bounce_fit_hz: float = 0.4
+    bounce_fit_hz: float = 0.3
     bending_fit_hz: float = 0.2
+    rms_band_hz: tuple[float, float] = (0.5, 20.0)  # band of rms_band_ms2 (and of the model's r.m.s.)
     bin_width_kmh: float = 10.0
+    bin_edges_kmh: tuple[float, ...] = ()  # explicit bin edges (km/h, increasing); () = bins of bin_width_kmh
     max_speed_gap_s: float = 3.0
     max_speed_range_kmh: float = 10.0  # a sequence whose speed varies more is flagged
     standstill_kmh: float = 5.0  # below this mean speed the train stands: flagged
     gps_latency_s: float | None = None  # None: the recording's gps.output_latency_s (unconfirmed)
     clip_ms2: float = 0.0  # |a| at or above this is clipping (0: take the channel's range)
     include_flagged: bool = False
+    chain_correction: bool = False  # divide the spectra by the measurement chain's response
+    ac_coupling_hz: float | None = None  # None: the channel's recorded value, else DEFAULT_AC_COUPLING_HZ if AC-coupled
+    sensor_highpass_hz: float | None = None  # None: the channel's recorded value, else DEFAULT_SENSOR_HIGHPASS_HZ
+    max_chain_correction: float = 10.0  # the correction never multiplies a PSD value by more
+    comfort_step_s: float = 1.0  # C_Cz evaluated every this many seconds
+    comfort_zone_s: float = 300.0  # EN 12299 mean-comfort zone (60 × 5 s)
+
+
+@dataclass(frozen=True)
+class ChainInfo:
+    """The measurement chain of the analysed channel and what the analysis did about it."""
+
+    coupling: str
+    sensor_model: str
+    ac_coupling_hz: float | None
+    ac_coupling_source: str  # recorded | configured | default (unconfirmed) | none
+    sensor_highpass_hz: float | None
+    sensor_highpass_source: str
+    requested: bool
+    applied: bool
+    note: str
+
+    def corners(self) -> tuple[float, ...]:
+        return tuple(c for c in (self.ac_coupling_hz, self.sensor_highpass_hz) if c)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 @dataclass
@@ -59,7 +107,7 @@ class Sequence:
     speed_kmh: float | None
     speed_min_kmh: float | None
     speed_max_kmh: float | None
-    rms_ms2: float
+    rms_ms2: float  # of the recorded samples
     peak_ms2: float
     crest_factor: float
     bounce_hz: float | None
@@ -68,6 +116,18 @@ class Sequence:
     bending_prominence_db: float | None
     dominant: str | None
     flags: list[str] = field(default_factory=list)
+    rms_band_ms2: float | None = None  # √∫S df over rms_band_hz (chain-corrected when applied)
+    rms_wb_ms2: float | None = None  # Wb-weighted r.m.s. of the whole sequence
+    bounce_psd: float | None = None  # interpolated peak density, (m/s²)²/Hz
+    bending_psd: float | None = None
+    bounce_amplitude_ms2: float | None = None  # sine amplitude equivalent to the peak density
+    bending_amplitude_ms2: float | None = None
+    bounce_damping: float | None = None  # half-power ζ where reliable
+    bending_damping: float | None = None
+    cc_z_max: float | None = None  # max of the continuous comfort C_Cz (running 5-s Wb r.m.s.), m/s²
+    cc_z_mean: float | None = None
+    sperling_wz: float | None = None
+    a_zp_ms2: list[float] = field(default_factory=list)  # consecutive 5-s Wb r.m.s. (EN 12299 a_ZP)
     psd: np.ndarray | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -89,16 +149,33 @@ class SpeedBin:
     bounce_hz_spread: float | None  # std of the sequences' own peaks
     bending_hz_spread: float | None
     dominant: str | None
+    speed_mean_kmh: float | None = None
+    excluded: int = 0  # flagged sequences in this speed range left out
+    rms_band_ms2: float | None = None  # medians over the bin's sequences
+    rms_wb_ms2: float | None = None
+    sperling_wz: float | None = None
+    cc_z_max: float | None = None
+    bounce_psd: float | None = None  # of the bin's mean PSD
+    bending_psd: float | None = None
+    bounce_amplitude_ms2: float | None = None
+    bending_amplitude_ms2: float | None = None
+    bounce_damping: float | None = None
+    bending_damping: float | None = None
+    bounce_prominence_db: float | None = None
+    bending_prominence_db: float | None = None
     psd: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def speed_kmh(self) -> float:
         return 0.5 * (self.speed_min_kmh + self.speed_max_kmh)
 
-    def to_json(self) -> dict:
+    def to_json(self, with_psd: bool = True) -> dict:
         d = dataclasses.asdict(self)
         d.pop("psd")
-        return {"speed_kmh": self.speed_kmh, **d}
+        out = {"speed_kmh": self.speed_kmh, **d}
+        if with_psd and self.psd is not None:
+            out["psd"] = [float(v) for v in self.psd]
+        return out
 
 
 @dataclass
@@ -113,17 +190,30 @@ class Analysis:
     gps_offset_s: float | None
     gps_offset_spread_s: float | None
     notes: list[str]
+    session: dict = field(default_factory=dict)  # session_id, label, route, vehicle
+    chain: ChainInfo | None = None
+    zones: list[ComfortZone] = field(default_factory=list)
+    quality: dict = field(default_factory=dict)
+    speed_trace: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (s since start, km/h)
 
     def to_json(self) -> dict:
+        df = self.config.df_hz
         return {
             "path": self.path,
             "channel": self.channel,
             "sample_rate_hz": self.sample_rate_hz,
+            "session": self.session,
             "config": dataclasses.asdict(self.config),
             "gps_clock": {"offset_s": self.gps_offset_s, "spread_s": self.gps_offset_spread_s},
+            "chain": self.chain.to_json() if self.chain else None,
+            "quality": self.quality,
             "notes": self.notes,
             "sequences": [s.to_json() for s in self.sequences],
             "bins": [b.to_json() for b in self.bins],
+            "frequencies_hz": [float(v) for v in self.frequencies_hz],
+            "bin_amplitude_ms2": [[float(v) for v in amplitude_spectrum(b.psd, df)] if b.psd is not None else None
+                                  for b in self.bins],
+            "comfort_zones": [z.to_json() for z in self.zones],
         }
 
 
@@ -139,19 +229,21 @@ def _dominant(bounce, bending) -> str | None:
     return "bending"
 
 
-def sequence_spans(recording: Recording, channel: str, n_seq: int):
-    """Yield (start_index, start_time_ns, rate, samples) of contiguous runs of at most n_seq
-    samples; a discontinuity in sample indices (gap) ends the run in progress."""
-    buf: list[np.ndarray] = []
+def sequence_spans(recording: Recording, channel: str, n_seq: int, progress: Callable[[int], None] | None = None):
+    """Yield (start_index, start_time_ns, rate, samples, closed_by_gap) of contiguous runs of
+    at most n_seq samples; a discontinuity in sample indices (gap) ends the run in progress."""
+    buf = np.empty(n_seq, dtype=np.float32)
     have = 0
     start_idx = start_t = None
     expected = None
     rate = 0.0
-    for b in recording.blocks(channel):
+    for nb, b in enumerate(recording.blocks(channel)):
+        if progress is not None and nb % 500 == 0:
+            progress(nb)
         rate = b.sample_rate_hz
         if expected is not None and b.first_sample_index != expected and have:
-            yield start_idx, start_t, rate, np.concatenate(buf)
-            buf, have, start_idx = [], 0, None
+            yield start_idx, start_t, rate, buf[:have].copy(), True
+            have, start_idx = 0, None
         x = b.samples
         pos = 0
         while pos < len(x):
@@ -159,54 +251,127 @@ def sequence_spans(recording: Recording, channel: str, n_seq: int):
                 start_idx = b.first_sample_index + pos
                 start_t = b.first_sample_time_ns + int(round(pos * 1e9 / rate))
             take = min(n_seq - have, len(x) - pos)
-            buf.append(x[pos:pos + take])
+            buf[have:have + take] = x[pos:pos + take]
             have += take
             pos += take
             if have == n_seq:
-                yield start_idx, start_t, rate, np.concatenate(buf)
-                buf, have, start_idx = [], 0, None
+                yield start_idx, start_t, rate, buf.copy(), False
+                have, start_idx = 0, None
         expected = b.first_sample_index + len(x)
     if have:
-        yield start_idx, start_t, rate, np.concatenate(buf)
+        yield start_idx, start_t, rate, buf[:have].copy(), False
 
 
-def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig()) -> Analysis:
+def _float_or_none(text) -> float | None:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) and v > 0 else None
+
+
+def resolve_chain(meta: dict[str, str], cfg: AnalysisConfig) -> ChainInfo:
+    """The chain's corner frequencies: configured > recorded with the channel > default."""
+    coupling = meta.get("coupling", "")
+    sensor = meta.get("sensor_model", "")
+    simulated = "simulated" in coupling.lower() or "simulated" in sensor.lower()
+    if cfg.ac_coupling_hz is not None:
+        ac, ac_src = (cfg.ac_coupling_hz or None), "configured"
+    elif _float_or_none(meta.get("ac_coupling_hz") or meta.get("coupling_corner_hz")):
+        ac, ac_src = _float_or_none(meta.get("ac_coupling_hz") or meta.get("coupling_corner_hz")), "recorded"
+    elif coupling.strip().upper().startswith("AC") and not simulated:
+        ac, ac_src = DEFAULT_AC_COUPLING_HZ, "default (unconfirmed)"
+    else:
+        ac, ac_src = None, f"none (coupling {coupling or 'not recorded'})"
+    if cfg.sensor_highpass_hz is not None:
+        sh, sh_src = (cfg.sensor_highpass_hz or None), "configured"
+    elif _float_or_none(meta.get("sensor_highpass_hz")):
+        sh, sh_src = _float_or_none(meta.get("sensor_highpass_hz")), "recorded"
+    elif sensor and not simulated and "4514" in sensor:
+        sh, sh_src = DEFAULT_SENSOR_HIGHPASS_HZ, "default (derived from the 4514's ±10 % at 1 Hz, unconfirmed)"
+    else:
+        sh, sh_src = None, f"none (sensor {sensor or 'not recorded'})"
+    applied = bool(cfg.chain_correction and (ac or sh))
+    if not cfg.chain_correction:
+        note = "chain correction not applied (not asked: --chain-correction)"
+    elif applied:
+        note = "chain correction applied: PSD divided by |H|² of first-order high-passes at " + \
+            ", ".join(f"{c:g} Hz" for c in (ac, sh) if c) + f" (at most ×{cfg.max_chain_correction:g})"
+    else:
+        note = "chain correction asked but not applied: no corner frequency known for this channel"
+    return ChainInfo(coupling, sensor, ac, ac_src, sh, sh_src, bool(cfg.chain_correction), applied, note)
+
+
+def _pick_channel(recording: Recording, cfg: AnalysisConfig, notes: list[str]) -> str:
     channels = recording.channels
     if not channels:
         raise AnalysisError(f"{recording.path}: the recording has no acceleration channel")
-    channel = cfg.channel or channels[0]
-    if channel not in channels:
-        raise AnalysisError(f"{recording.path}: no channel {channel!r} (channels: {', '.join(channels)})")
+    counts = {c: recording.message_count(fmt.accel_topic(c)) for c in channels}
+    if cfg.channel:
+        if cfg.channel not in channels:
+            raise AnalysisError(f"{recording.path}: no channel {cfg.channel!r} (channels: {', '.join(channels)})")
+        if counts[cfg.channel] == 0:
+            raise AnalysisError(f"{recording.path}: channel {cfg.channel!r} has no samples"
+                                + (f" (channels with samples: {', '.join(c for c in channels if counts[c])})" if any(counts.values()) else ""))
+        return cfg.channel
+    for c in channels:
+        if counts[c]:
+            if c != channels[0]:
+                notes.append(f"channel {channels[0]!r} has no samples; analysing {c!r}")
+            missing = [m for m in channels if not counts[m]]
+            if missing and c == channels[0]:
+                notes.append(f"channel(s) without samples: {', '.join(missing)}")
+            return c
+    raise AnalysisError(f"{recording.path}: no acceleration samples in the recording (channels: {', '.join(channels)})")
+
+
+def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
+            progress: Callable[[int, int], None] | None = None) -> Analysis:
+    """Analyse one recording. ``progress(done_blocks, total_blocks)`` is called now and then."""
     notes: list[str] = []
+    channel = _pick_channel(recording, cfg, notes)
     latency = cfg.gps_latency_s
     if latency is None:
         latency = float(recording.config.get("gps", {}).get("output_latency_s", 0.0))
     track, mapping = speed_track(recording.fixes, latency_s=latency, max_gap_s=cfg.max_speed_gap_s)
     if len(track.time_ns) == 0:
-        notes.append("no valid GPS speed in the recording: every sequence's speed is unknown")
+        present = recording.parts[0].metadata.get(fmt.META_GPS, {}).get("present", "")
+        why = " (no GPS receiver was recorded)" if present == "false" else ""
+        notes.append(f"no valid GPS speed in the recording{why}: every sequence's speed is unknown")
     rate = float(recording.session.get("sample_rate_hz", "0") or 0)
     if rate <= 0:
         raise AnalysisError(f"{recording.path}: no sample rate in the session metadata")
+    channels = recording.channels
     clip = cfg.clip_ms2
     if clip <= 0:
         try:
             clip = 0.99 * float(recording.config["channels"][channels.index(channel)]["range_ms2"])
         except (KeyError, IndexError, TypeError, ValueError):
             clip = math.inf
+    chain = resolve_chain(recording.channel_metadata(channel), cfg)
     n_seq = int(round(cfg.sequence_s * rate))
     nperseg = int(round(rate / cfg.df_hz))
     freqs = None
+    gain = None
+    # Sample indices where the source reported an overflow or gap: a sequence holding one is flagged.
+    fault_idx = np.array(sorted(e.sample_index for e in recording.events if e.kind in ("GAP", "OVERFLOW")), dtype=np.int64)
+    total_blocks = recording.message_count(fmt.accel_topic(channel))
+    tick = (lambda nb: progress(nb, total_blocks)) if progress else None
     sequences: list[Sequence] = []
-    for start_idx, start_t, fs, x in sequence_spans(recording, channel, n_seq):
+    for start_idx, start_t, fs, x, by_gap in sequence_spans(recording, channel, n_seq, tick):
         flags = []
         duration = len(x) / fs
         if len(x) < n_seq:
             flags.append("too_short")
+        end_idx = start_idx + len(x)
+        lo = np.searchsorted(fault_idx, start_idx, side="right")
+        if by_gap or (lo < len(fault_idx) and fault_idx[lo] <= end_idx):
+            flags.append("gap")
         # Speed on a 10 Hz grid over the sequence: enough to see its mean, min and max.
         grid = start_t + (np.arange(0.0, duration, 0.1) * 1e9).astype(np.int64)
         v = track.at(grid) * 3.6
         if len(v) == 0 or np.isnan(v).any():
-            flags.append("speed_unknown")
+            flags.insert(0, "speed_unknown")
             vmean = vmin = vmax = None
         else:
             vmean, vmin, vmax = float(np.mean(v)), float(np.min(v)), float(np.max(v))
@@ -214,41 +379,111 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig()) -> Ana
                 flags.append("speed_varying")
             if vmean < cfg.standstill_kmh:
                 flags.append("standstill")
-        peak = float(np.max(np.abs(x))) if len(x) else 0.0
+        x64 = x.astype(np.float64)
+        peak = float(np.max(np.abs(x64))) if len(x) else 0.0
         if peak >= clip:
             flags.append("clipping")
-        r = float(rms(x)) if len(x) else 0.0
+        r = float(np.sqrt(np.mean(x64 * x64))) if len(x) else 0.0
         bounce = bending = None
         psd = None
-        if len(x) >= nperseg:
-            f, psd = welch_psd(x, fs, cfg.df_hz, cfg.psd_max_hz)
-            freqs = f if freqs is None else freqs
-            bounce = find_peak(f, psd, cfg.bounce_band_hz, cfg.bounce_fit_hz)
-            bending = find_peak(f, psd, cfg.bending_band_hz, cfg.bending_fit_hz)
-        sequences.append(Sequence(
+        seq = Sequence(
             index=len(sequences), start_sample_index=int(start_idx), start_time_ns=int(start_t),
             start_utc=iso_utc(start_t - (mapping.offset_ns if mapping else 0)), duration_s=duration,
             speed_kmh=vmean, speed_min_kmh=vmin, speed_max_kmh=vmax, rms_ms2=r, peak_ms2=peak,
-            crest_factor=peak / r if r > 0 else 0.0,
-            bounce_hz=bounce.frequency_hz if bounce and not bounce.at_edge else None,
-            bounce_prominence_db=bounce.prominence_db if bounce and not bounce.at_edge else None,
-            bending_hz=bending.frequency_hz if bending and not bending.at_edge else None,
-            bending_prominence_db=bending.prominence_db if bending and not bending.at_edge else None,
-            dominant=_dominant(bounce, bending), flags=flags, psd=psd))
+            crest_factor=peak / r if r > 0 else 0.0, bounce_hz=None, bounce_prominence_db=None, bending_hz=None,
+            bending_prominence_db=None, dominant=None, flags=flags)
+        correction = (lambda f: chain_power_gain(f, chain.corners(), cfg.max_chain_correction)) if chain.applied else None
+        if len(x) >= nperseg:
+            f, psd = welch_psd(x64, fs, cfg.df_hz, cfg.psd_max_hz)
+            if freqs is None:
+                freqs = f
+                gain = correction(f) if correction else None
+            if gain is not None:
+                psd = psd / gain
+            bounce = find_peak(f, psd, cfg.bounce_band_hz, cfg.bounce_fit_hz)
+            bending = find_peak(f, psd, cfg.bending_band_hz, cfg.bending_fit_hz)
+            _set_peaks(seq, bounce, bending, cfg.df_hz)
+            band = (f >= cfg.rms_band_hz[0]) & (f <= cfg.rms_band_hz[1])
+            if band.sum() >= 2:
+                seq.rms_band_ms2 = float(weighted_rms_from_psd(f[band], psd[band], None))
+            seq.sperling_wz = sperling_wz(f, psd)
+        if len(x) >= 2:
+            y, fy = wb_weighted(x64, fs, power_correction=correction)
+            seq.rms_wb_ms2 = float(np.sqrt(np.mean(y * y)))
+            _, cc = running_rms(y, fy, 5.0, cfg.comfort_step_s)
+            if len(cc):
+                seq.cc_z_max, seq.cc_z_mean = float(cc.max()), float(cc.mean())
+            _, azp = running_rms(y, fy, 5.0, 5.0)
+            seq.a_zp_ms2 = [float(a) for a in azp]
+        seq.psd = psd
+        sequences.append(seq)
+    if progress:
+        progress(total_blocks, total_blocks)
     if not sequences:
         raise AnalysisError(f"{recording.path}: no acceleration samples on channel {channel!r}")
+    if freqs is None:
+        notes.append(f"no sequence is long enough for one PSD segment (1/Δf = {1 / cfg.df_hz:g} s): no spectra")
+    if chain.requested:
+        notes.append(chain.note)
     bins = speed_bins(sequences, freqs, cfg)
+    t0 = sequences[0].start_time_ns
+    zones = comfort_zones(sequences, cfg, t0, mapping.offset_ns if mapping else 0)
+    session = {k: recording.session.get(k, "") for k in ("session_id", "label", "route", "vehicle", "operator")}
+    quality = data_quality(recording, channel, sequences, track, cfg)
+    trace = None
+    if len(track.time_ns):
+        trace = ((track.time_ns - t0) / 1e9, track.speed_mps * 3.6)
     return Analysis(str(recording.path), channel, rate, cfg, freqs if freqs is not None else np.zeros(0), sequences, bins,
-                    mapping.offset_ns / 1e9 if mapping else None, mapping.spread_s if mapping else None, notes)
+                    mapping.offset_ns / 1e9 if mapping else None, mapping.spread_s if mapping else None, notes,
+                    session=session, chain=chain, zones=zones, quality=quality, speed_trace=trace)
+
+
+def _set_peaks(obj, bounce, bending, df_hz: float) -> None:
+    """Fill the peak fields of a Sequence or SpeedBin (a peak on the band's edge is no peak)."""
+    for name, pk in (("bounce", bounce), ("bending", bending)):
+        ok = pk is not None and not pk.at_edge
+        setattr(obj, f"{name}_hz", pk.frequency_hz if ok else None)
+        setattr(obj, f"{name}_prominence_db", pk.prominence_db if ok else None)
+        setattr(obj, f"{name}_psd", pk.psd if ok else None)
+        setattr(obj, f"{name}_amplitude_ms2", float(amplitude_spectrum(pk.psd, df_hz)) if ok else None)
+        setattr(obj, f"{name}_damping", pk.damping_ratio if ok else None)
+    obj.dominant = _dominant(bounce, bending)
+
+
+def bin_edges(cfg: AnalysisConfig, speeds) -> np.ndarray:
+    if cfg.bin_edges_kmh:
+        e = np.asarray(cfg.bin_edges_kmh, dtype=float)
+        if len(e) < 2 or np.any(np.diff(e) <= 0):
+            raise AnalysisError(f"speed bin edges must be at least two increasing values, got {list(cfg.bin_edges_kmh)}")
+        return e
+    w = cfg.bin_width_kmh
+    top = max([0.0, *speeds])
+    return np.arange(0.0, (math.floor(top / w) + 2) * w, w)
 
 
 def speed_bins(sequences: list[Sequence], freqs, cfg: AnalysisConfig) -> list[SpeedBin]:
     """Statistics per speed bin over the sequences that have a PSD and, unless asked, no flag."""
-    usable = [s for s in sequences if s.psd is not None and s.speed_kmh is not None
-              and (cfg.include_flagged or not s.flags)]
+    known = [s for s in sequences if s.speed_kmh is not None]
+    edges = bin_edges(cfg, [s.speed_kmh for s in known])
     groups: dict[int, list[Sequence]] = {}
-    for s in usable:
-        groups.setdefault(int(math.floor(s.speed_kmh / cfg.bin_width_kmh)), []).append(s)
+    excluded: dict[int, int] = {}
+    for s in known:
+        k = int(np.searchsorted(edges, s.speed_kmh, side="right")) - 1
+        if not 0 <= k < len(edges) - 1:
+            continue
+        if s.psd is not None and (cfg.include_flagged or not s.flags):
+            groups.setdefault(k, []).append(s)
+        else:
+            excluded[k] = excluded.get(k, 0) + 1
+
+    def median(vals):
+        vals = [v for v in vals if v is not None]
+        return float(np.median(vals)) if vals else None
+
+    def spread(vals):
+        vals = [v for v in vals if v is not None]
+        return float(np.std(vals)) if len(vals) > 1 else None
+
     bins = []
     for k in sorted(groups):
         seqs = groups[k]
@@ -257,38 +492,96 @@ def speed_bins(sequences: list[Sequence], freqs, cfg: AnalysisConfig) -> list[Sp
         bending = find_peak(freqs, mean_psd, cfg.bending_band_hz, cfg.bending_fit_hz)
         r = np.array([s.rms_ms2 for s in seqs])
         q1, med, q3 = np.percentile(r, [25, 50, 75])
-
-        def spread(vals):
-            vals = [v for v in vals if v is not None]
-            return float(np.std(vals)) if len(vals) > 1 else None
-
-        bins.append(SpeedBin(
-            speed_min_kmh=k * cfg.bin_width_kmh, speed_max_kmh=(k + 1) * cfg.bin_width_kmh, sequences=len(seqs),
-            rms_ms2=float(med), rms_q1_ms2=float(q1), rms_q3_ms2=float(q3),
-            bounce_hz=bounce.frequency_hz if bounce and not bounce.at_edge else None,
-            bending_hz=bending.frequency_hz if bending and not bending.at_edge else None,
+        b = SpeedBin(
+            speed_min_kmh=float(edges[k]), speed_max_kmh=float(edges[k + 1]), sequences=len(seqs),
+            rms_ms2=float(med), rms_q1_ms2=float(q1), rms_q3_ms2=float(q3), bounce_hz=None, bending_hz=None,
             bounce_hz_spread=spread([s.bounce_hz for s in seqs]), bending_hz_spread=spread([s.bending_hz for s in seqs]),
-            dominant=_dominant(bounce, bending), psd=mean_psd))
+            dominant=None, speed_mean_kmh=float(np.mean([s.speed_kmh for s in seqs])), excluded=excluded.get(k, 0),
+            rms_band_ms2=median([s.rms_band_ms2 for s in seqs]), rms_wb_ms2=median([s.rms_wb_ms2 for s in seqs]),
+            sperling_wz=median([s.sperling_wz for s in seqs]), cc_z_max=median([s.cc_z_max for s in seqs]), psd=mean_psd)
+        _set_peaks(b, bounce, bending, cfg.df_hz)
+        bins.append(b)
     return bins
+
+
+def comfort_zones(sequences: list[Sequence], cfg: AnalysisConfig, t0_ns: int, utc_offset_ns: int) -> list[ComfortZone]:
+    """EN 12299 mean comfort (vertical part) per zone of ``comfort_zone_s`` of the recording's
+    time, from the sequences' consecutive 5-s values. A zone is ``complete`` with all of its
+    60 values (gaps and the ends make incomplete zones; their N_MVZ is still given)."""
+    zone_s = cfg.comfort_zone_s
+    per = max(1, int(round(zone_s / 5.0)))
+    acc: dict[int, tuple[list[float], list[float]]] = {}
+    for s in sequences:
+        for j, a in enumerate(s.a_zp_ms2):
+            t = (s.start_time_ns - t0_ns) / 1e9 + 5.0 * j
+            z = int(math.floor(t / zone_s + 1e-9))
+            vals, speeds = acc.setdefault(z, ([], []))
+            vals.append(a)
+            if s.speed_kmh is not None:
+                speeds.append(s.speed_kmh)
+    zones = []
+    for z in sorted(acc):
+        vals, speeds = acc[z]
+        p95, n = n_mvz(vals)
+        t = t0_ns + int(z * zone_s * 1e9)
+        zones.append(ComfortZone(z, t, iso_utc(t - utc_offset_ns), len(vals), float(np.mean(speeds)) if speeds else None,
+                                 p95, n, len(vals) >= per))
+    return zones
+
+
+def data_quality(recording: Recording, channel: str, sequences: list[Sequence], track, cfg: AnalysisConfig) -> dict:
+    """GPS coverage, gaps, overflows and flagged sequences, for the report and the JSON."""
+    total_s = sum(s.duration_s for s in sequences)
+    known_s = sum(s.duration_s for s in sequences if s.speed_kmh is not None)
+    fixes = recording.fixes
+    t = track.time_ns
+    longest = float(np.max(np.diff(t)) / 1e9) if len(t) > 1 else None
+    gaps = [e for e in recording.events if e.kind == "GAP"]
+    counts = {f: sum(f in s.flags for s in sequences) for f in FLAGS}
+    return {
+        "duration_s": total_s,
+        "sequences": len(sequences),
+        "flagged_sequences": sum(bool(s.flags) for s in sequences),
+        "flag_counts": counts,
+        "gps_fixes": len(fixes),
+        "gps_valid_fixes": sum(f.valid for f in fixes),
+        "gps_fixes_with_speed": int(len(t)),
+        "gps_speed_coverage": known_s / total_s if total_s else 0.0,
+        "gps_longest_fix_gap_s": longest,
+        "gaps": len(gaps),
+        "lost_samples": int(sum(e.lost_samples for e in gaps)),
+        "overflows": sum(e.kind == "OVERFLOW" for e in recording.events),
+        "recovered_parts": sum(p.recovered for p in recording.parts),
+        "parts": len(recording.parts),
+    }
 
 
 def format_table(a: Analysis) -> str:
     """The readable summary printed by `carbody analyse` and `carbody demo`."""
     flagged = sum(bool(s.flags) for s in a.sequences)
     lines = [f"{a.path}: channel {a.channel}, {a.sample_rate_hz:g} S/s, {len(a.sequences)} sequences of "
-             f"{a.config.sequence_s:g} s ({flagged} flagged, left out of the bins)"]
+             f"{a.config.sequence_s:g} s ({flagged} flagged, {'used' if a.config.include_flagged else 'left out of the bins'})"]
     if a.gps_offset_s is not None:
         lines.append(f"GPS UTC → host clock offset {a.gps_offset_s * 1e3:+.1f} ms (spread {a.gps_offset_spread_s * 1e3:.1f} ms)")
+    if a.chain is not None and not a.chain.requested:
+        lines.append(a.chain.note)
     lines.extend(a.notes)
     lines.append("")
-    lines.append(" speed bin km/h  seq   rms m/s² (q1–q3)        bounce Hz  bending Hz  dominant")
+    lines.append(" speed bin km/h  seq   rms m/s² (q1–q3)        Wb rms  bounce Hz  bending Hz  dominant")
     for b in a.bins:
         fb = f"{b.bounce_hz:9.2f}" if b.bounce_hz is not None else "        -"
         fe = f"{b.bending_hz:10.2f}" if b.bending_hz is not None else "         -"
+        wb = f"{b.rms_wb_ms2:.4f}" if b.rms_wb_ms2 is not None else "     -"
         lines.append(f" {b.speed_min_kmh:5.0f}–{b.speed_max_kmh:<5.0f}    {b.sequences:4d}   {b.rms_ms2:.4f} "
-                     f"({b.rms_q1_ms2:.4f}–{b.rms_q3_ms2:.4f})  {fb}  {fe}  {b.dominant or '-'}")
+                     f"({b.rms_q1_ms2:.4f}–{b.rms_q3_ms2:.4f})  {wb}  {fb}  {fe}  {b.dominant or '-'}")
     if not a.bins:
         lines.append("  (no sequence qualifies for a speed bin)")
+    complete = [z for z in a.zones if z.complete]
+    if complete:
+        worst = max(complete, key=lambda z: z.n_mvz)
+        lines.append("")
+        lines.append(f"mean comfort N_MVZ (vertical part, {len(complete)} complete 5-min zones): median "
+                     f"{np.median([z.n_mvz for z in complete]):.2f}, worst {worst.n_mvz:.2f} at {worst.start_utc}")
     counts = {f: sum(f in s.flags for s in a.sequences) for f in FLAGS}
     if any(counts.values()):
         lines.append("")
