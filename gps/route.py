@@ -123,7 +123,7 @@ class SpeedProfile:
     """Speed and distance of the train against time since departure.
 
     Built on a distance grid from the speed limits, the stops and acceleration/braking limits
-    (forward and backward passes), then integrated to time. The train cruises
+    (forward and backward passes), integrated to time, then jerk-limited. The train cruises
     ``cruise_margin_kmh`` under each limit, as drivers do.
     """
 
@@ -142,6 +142,8 @@ class SpeedProfile:
         braking_mps2: float = 0.6,
         cruise_margin_kmh: float = 2.0,
         step_m: float = 5.0,
+        jerk_smoothing_s: float = 3.0,
+        time_step_s: float = 0.1,
     ) -> "SpeedProfile":
         route = route or Route()
         length = route.length_m
@@ -175,7 +177,19 @@ class SpeedProfile:
         out_t = np.insert(t, hold + 1, t[hold] + dwell[hold])
         out_s = np.insert(s, hold + 1, s[hold])
         out_v = np.insert(v, hold + 1, 0.0)
-        return cls(out_t, out_s, out_v, route)
+        # Limit the jerk as drivers and traction control do: resample on a uniform time grid
+        # and smooth the speed over `jerk_smoothing_s` (a step in acceleration becomes a ramp),
+        # then integrate the distance again. Without it, 1-Hz fixes interpolated linearly miss
+        # a kink of the speed curve by a·Δt/4 (0.4 km/h at 0.45 m/s²).
+        tg = np.arange(0.0, out_t[-1] + time_step_s, time_step_s)
+        vg = np.interp(tg, out_t, out_v)
+        w = max(1, int(round(jerk_smoothing_s / time_step_s)))
+        if w > 1:
+            pad = np.concatenate([np.full(w, vg[0]), vg, np.full(w, vg[-1])])
+            vg = np.convolve(pad, np.ones(w) / w, mode="same")[w:-w]
+        sg = np.concatenate([[0.0], np.cumsum(0.5 * (vg[1:] + vg[:-1]) * time_step_s)])
+        sg = np.minimum(sg, length)
+        return cls(tg, sg, vg, route)
 
     @property
     def duration_s(self) -> float:

@@ -93,12 +93,12 @@ def build_sources(cfg: RecordingConfig, args, waveform_factory: WaveformFactory 
         if not args.simulate:
             raise ConfigError("record: say where the samples come from: --simulate or --daq local|grpc://HOST:PORT")
         waveform = waveform_factory(cfg) if waveform_factory else None
-        train = SimulatedTrain(cfg, fast=args.fast, waveform=waveform)
+        train = SimulatedTrain(cfg, fast=args.fast, waveform=waveform, duration_s=args.duration)
         extra = {fmt.META_SIMULATION: {"fast": str(args.fast).lower(), "seed": str(cfg.simulation.seed),
                                        "start_utc": cfg.simulation.start_utc, **dict(train.waveform.describe())}}
         opts = dict(clock=train.clock, extra_metadata=extra)
         if args.fast:
-            opts.update(queue_maxsize=512, fsync_interval_s=1.0)
+            opts.update(queue_maxsize=64, fsync_interval_s=1.0)
         return train, train.gps_source(), opts
     from .nidaq import NidaqSource  # the only module that imports nidaqmx, lazily
 

@@ -30,7 +30,7 @@ from mcap_protobuf.schema import register_schema
 
 from gps.events import SourceEvent
 from gps.fix import FixAssembler
-from gps.nmea import NmeaRejected, RawLine, parse_sentence
+from gps.nmea import RawLine
 
 from . import RecordingError
 from . import format as fmt
@@ -346,19 +346,18 @@ class Recorder:
     def _on_line(self, line: RawLine) -> None:
         self._now_ns = max(self._now_ns, line.receive_time_ns)
         self.counters.nmea_lines += 1
-        accepted, reason = True, ""
-        try:
-            sentence = parse_sentence(line.data)
-        except NmeaRejected as exc:
-            accepted, reason = False, exc.reason
+        # Every line goes to the assembler, rejected ones too: a broken RMC must stop the next
+        # VTG being credited to the wrong epoch. Its verdict says whether the line was accepted.
+        fixes = self._assembler.feed_line(line.data, line.receive_time_ns)
+        reason = self._assembler.last_rejection or ""
+        if reason:
             self.counters.nmea_rejected += 1
         else:
-            self._note_epoch_time(sentence, line.receive_time_ns)
-        msg = fmt.NmeaSentence(receive_time_ns=line.receive_time_ns, raw=line.data, accepted=accepted, reject_reason=reason)
+            self._note_epoch_time(self._assembler.last_sentence, line.receive_time_ns)
+        msg = fmt.NmeaSentence(receive_time_ns=line.receive_time_ns, raw=line.data, accepted=not reason, reject_reason=reason)
         self._part.write(fmt.TOPIC_NMEA, line.receive_time_ns, line.receive_time_ns, msg.SerializeToString())
-        if accepted:
-            for fix in self._assembler.feed_line(line.data, line.receive_time_ns):
-                self._on_fix(fix)
+        for fix in fixes:
+            self._on_fix(fix)
 
     def _note_epoch_time(self, sentence, receive_time_ns: int) -> None:
         """Remember when the first time-carrying sentence of each epoch arrived: the best

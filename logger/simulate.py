@@ -22,7 +22,7 @@ import numpy as np
 from scipy import signal
 
 from gps.events import SourceEvent
-from gps.nmea import RawLine
+from gps.nmea import LineFramer, RawLine
 from gps.route import SpeedProfile
 from gps.simulated import NmeaSimulator
 
@@ -96,8 +96,12 @@ class SimulatedTrain:
     """
 
     def __init__(self, cfg: RecordingConfig, *, fast: bool = False, waveform: AccelWaveform | None = None,
-                 profile: SpeedProfile | None = None, gps_faults: tuple = (), start_time_ns: int | None = None):
+                 profile: SpeedProfile | None = None, gps_faults: tuple = (), start_time_ns: int | None = None,
+                 emit_gps: bool = True, duration_s: float | None = None):
         self.cfg = cfg
+        self.duration_s = duration_s  # stop producing after this much data (None: until stopped)
+        self.emit_gps = emit_gps  # False: acceleration only (a real receiver is used beside it)
+        self._framer = LineFramer()
         self.fast = fast
         self._rate = float(cfg.daq.sample_rate_hz)
         self.profile = profile or SpeedProfile.build()
@@ -189,20 +193,28 @@ class SimulatedTrain:
         wall0 = time.monotonic()
         index, epoch = 0, 0
         pending: list[RawLine] = []
-        while not self._stop.is_set():
+        end_index = None if self.duration_s is None else int(round(self.duration_s * fs))
+        while not self._stop.is_set() and (end_index is None or index < end_index):
             block_end_ns = t0 + int(round((index + n) * 1e9 / fs))
             # GPS lines due before this block's last sample are delivered first.
-            while True:
+            while self.emit_gps:
                 if not pending:
                     utc_ns, lines = self.nmea.epoch(epoch)
                     epoch += 1
                     # The first line is complete `gps_latency_s` after the epoch; each
                     # further line takes its transmission time at the baud rate.
+                    # Bytes go through the real line framer, as from a serial port: garbage
+                    # and cut lines of injected faults come out as a receiver would give them.
                     t = utc_ns + latency_ns
-                    for i, raw in enumerate(lines):
-                        if i:
+                    first = True
+                    for raw in lines:
+                        if not first:
                             t += int(len(raw) * SERIAL_BITS_PER_BYTE * 1e9 / baud)
-                        pending.append(RawLine(t, raw.rstrip(b"\r\n")))
+                        for framed in self._framer.feed(raw):
+                            pending.append(RawLine(t, framed))
+                            first = False
+                    if not pending:  # an epoch without bytes (unplugged receiver)
+                        continue
                 if pending[0].receive_time_ns > block_end_ns:
                     break
                 line = pending.pop(0)

@@ -1,6 +1,8 @@
 import dataclasses
 import os
 import sys
+import time
+import tty
 from pathlib import Path
 
 import pytest
@@ -24,9 +26,9 @@ def _simulated_config(**sections) -> RecordingConfig:
 def _record_fast(out: Path, duration_s: float, cfg: RecordingConfig | None = None, *, waveform=None, gps_faults=(), **rec_kw):
     """A fast simulated recording through the real recorder; returns (closing, train)."""
     cfg = cfg or _simulated_config()
-    train = SimulatedTrain(cfg, fast=True, waveform=waveform, gps_faults=gps_faults)
+    train = SimulatedTrain(cfg, fast=True, waveform=waveform, gps_faults=gps_faults, duration_s=duration_s)
     rec_kw.setdefault("config_bytes", load_config(None)[1])
-    rec = Recorder(cfg, out, train, train.gps_source(), clock=train.clock, queue_maxsize=512, fsync_interval_s=1.0,
+    rec = Recorder(cfg, out, train, train.gps_source(), clock=train.clock, queue_maxsize=64, fsync_interval_s=1.0,
                    extra_metadata={"carbody.simulation": dict(train.waveform.describe())}, **rec_kw)
     return rec.run(duration_s=duration_s), train
 
@@ -54,3 +56,42 @@ def record_fast():
 def carbody():
     """The carbody program as a command list for subprocess."""
     return list(CARBODY)
+
+
+class PtyReceiver:
+    """A plug-able fake USB receiver: a pty pair behind a stable symlink."""
+
+    def __init__(self, link: Path):
+        self.link = link
+        self.master = self.slave = None
+
+    def plug(self):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        tmp = self.link.with_suffix(".new")
+        os.symlink(os.ttyname(self.slave), tmp)
+        os.replace(tmp, self.link)
+
+    def unplug(self):
+        os.unlink(self.link)
+        os.close(self.master)
+        os.close(self.slave)
+        self.master = self.slave = None
+
+    def write(self, data: bytes, chunk: int = 256, pause_s: float = 0.0):
+        for i in range(0, len(data), chunk):
+            os.write(self.master, data[i:i + chunk])
+            if pause_s:
+                time.sleep(pause_s)
+
+    def close(self):
+        if self.master is not None:
+            self.unplug()
+
+
+@pytest.fixture
+def device(tmp_path):
+    """A plug-able pty receiver behind a /dev/serial/by-id-like symlink (see PtyReceiver)."""
+    dev = PtyReceiver(tmp_path / "usb-u-blox_GNSS_receiver-if00")
+    yield dev
+    dev.close()
