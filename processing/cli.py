@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     logger_cli.register(sub, waveform_factory=model_waveform_factory)
     import importlib
 
-    for name in ("logger.daq_cli", "gps.cli", "processing.analyse_cli", "processing.model.cli"):  # INTEGRATION-TODO: plain imports
+    for name in ("logger.daq_cli", "gps.cli", "processing.analyse_cli", "processing.model.cli", "processing.replay"):  # INTEGRATION-TODO: plain imports
         try:
             importlib.import_module(name).register(sub)
         except ModuleNotFoundError:

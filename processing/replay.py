@@ -1,0 +1,793 @@
+"""``carbody replay``: a recording in Rerun — acceleration, 1-s r.m.s., speed, the train on a
+map, the analysis's sequences and a spectrogram, and the logger's events, on shared timelines.
+
+The only module of the project that imports ``rerun`` (lazily, inside functions, so the rest of
+``processing`` works without it). Everything is logged in bulk with ``rr.send_columns``; the
+acceleration is streamed block by block and sent in batches of ``batch_s`` seconds, so memory
+does not grow with the length of the recording.
+
+Timelines (docs/replay.md):
+
+- ``gps_time`` (timestamp): GPS UTC. GPS data carry their own UTC; samples and events are on the
+  host clock and are mapped with the one offset the analysis uses (processing/speed.py). A
+  recording without a valid fix has no mapping: the host clock is used and /about says so.
+- ``distance_m`` (sequence, whole metres): distance along the route, the cumulative great-circle
+  length of the /gps/fix positions, interpolated in time between fixes (held at 0 before the
+  first fix and at the total after the last). Left out when the recording has no position.
+- ``sample_index`` (sequence): the sample clock of the acceleration (on /accel and /rms_1s).
+
+Acceleration above ``full_rate_limit_hz`` is decimated by the smallest integer factor q that
+brings it to the limit or below, through a linear-phase Kaiser-window FIR low-pass (stop band at
+the new Nyquist frequency, pass band to 0.8 of it, designed for 60 dB attenuation), evaluated polyphase
+(scipy ``upfirdn``) at every q-th sample; its delay is compensated exactly, so a decimated point
+sits at the time of its centre sample. The 1-s r.m.s. is always computed from the full-rate
+samples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import signal as sps
+
+from logger import LoggerError
+from logger import format as fmt
+from logger.reader import BlockRecord, Recording, decode_block, iter_part
+
+from . import ProcessingError
+
+log = logging.getLogger(__name__)
+
+EARTH_RADIUS_M = 6_371_008.8  # mean Earth radius (IUGG); great-circle distance between fixes
+TIMELINE_UTC = "gps_time"
+TIMELINE_DISTANCE = "distance_m"
+TIMELINE_SAMPLE = "sample_index"
+
+EVENT_LEVELS = {"GAP": "WARN", "OVERFLOW": "WARN", "GPS_LOST": "WARN", "GPS_MISSING": "WARN", "DEVICE_LOST": "WARN",
+                "RECONNECT": "WARN", "WARNING": "WARN", "ERROR": "ERROR"}  # everything else INFO
+
+
+class ReplayError(ProcessingError, ValueError):
+    """A recording that cannot be replayed, or replay options that make no sense."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    channel: str = ""  # the analysed channel (sequences, spectrogram); "" = the first
+    full_rate_limit_hz: float = 2000.0  # above this the acceleration is decimated (FIR, see module doc)
+    stopband_db: float = 60.0
+    rms_window_s: float = 1.0
+    spectrogram_max_hz: float = 30.0
+    max_track_gap_s: float = 3.0  # fixes further apart start a new line of the track on the map
+    batch_s: float = 60.0  # acceleration sent in batches of this many seconds
+    max_hold_s: float = 600.0  # longest a sample waits for the next position (its distance)
+
+
+@dataclass
+class ReplaySummary:
+    """What was logged: rows per entity, and the decisions taken (for the CLI and the tests)."""
+
+    rows: dict[str, int] = field(default_factory=dict)
+    timelines: list[str] = field(default_factory=list)
+    decimation: dict[str, int] = field(default_factory=dict)  # channel -> factor (1 = full rate)
+    gps_offset_s: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def add(self, entity: str, n: int) -> None:
+        self.rows[entity] = self.rows.get(entity, 0) + int(n)
+
+
+# --- pure maths -----------------------------------------------------------------------------
+
+def haversine_m(lat1, lon1, lat2, lon2) -> np.ndarray:
+    """Great-circle distance in metres between points given in degrees."""
+    p1, p2 = np.radians(lat1), np.radians(lat2)
+    dp, dl = p2 - p1, np.radians(np.asarray(lon2) - np.asarray(lon1))
+    a = np.sin(dp / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2) ** 2
+    return 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(a, 0.0, 1.0)))
+
+
+def cumulative_distance_m(lat, lon) -> np.ndarray:
+    lat, lon = np.asarray(lat, float), np.asarray(lon, float)
+    if len(lat) == 0:
+        return np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(haversine_m(lat[:-1], lon[:-1], lat[1:], lon[1:]))])
+
+
+def decimation_factor(rate_hz: float, limit_hz: float) -> int:
+    """Smallest integer q with rate/q <= limit (1: full rate); a 0.1 % tolerance keeps a
+    read-back rate like 2000.0003 S/s at full rate."""
+    if limit_hz <= 0:
+        raise ReplayError(f"full-rate limit must be > 0 Hz, got {limit_hz:g}")
+    return max(1, math.ceil(rate_hz / limit_hz / 1.001))
+
+
+def anti_alias_taps(q: int, stopband_db: float = 60.0) -> np.ndarray:
+    """Linear-phase low-pass for decimation by q: pass band to 0.8, stop band from 1.0 of the new
+    Nyquist frequency. Length 2·m·q + 1 so that the delay (m·q samples) is a whole number of
+    output samples (the polyphase outputs then fall exactly on every q-th input sample)."""
+    nyq_new = 0.5 / q  # in cycles per input sample
+    width = 0.2 * nyq_new / 0.5  # transition width as a fraction of the input Nyquist
+    n, beta = sps.kaiserord(stopband_db, width)
+    m = max(1, math.ceil((n - 1) / (2 * q)))
+    numtaps = 2 * m * q + 1
+    return sps.firwin(numtaps, 0.9 * nyq_new, window=("kaiser", beta), fs=1.0)
+
+
+class FirDecimator:
+    """Streaming FIR decimation over one contiguous run of samples (no gap inside).
+
+    Outputs are centred on input sample indices that are multiples of q; near a gap or the end
+    the last (N−1)/2 input samples have no full filter support and give no output.
+    """
+
+    def __init__(self, q: int, taps: np.ndarray, chunk: int = 1 << 20):
+        self.q, self.h = q, np.asarray(taps, np.float64)
+        self.delay = (len(self.h) - 1) // 2
+        self.chunk = chunk
+        self.reset()
+
+    def reset(self) -> None:
+        self._parts: list[np.ndarray] = []
+        self._have = 0
+        self._start: int | None = None  # absolute index of the first buffered sample
+        self._next_centre = 0
+
+    def push(self, first_index: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._start is None:
+            self._start = first_index
+            c = first_index + self.delay
+            self._next_centre = -(-c // self.q) * self.q  # first multiple of q with full support
+        self._parts.append(np.asarray(x, np.float64))
+        self._have += len(x)
+        if self._have >= self.chunk:
+            return self._run()
+        return np.zeros(0, np.int64), np.zeros(0)
+
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        out = self._run() if self._start is not None else (np.zeros(0, np.int64), np.zeros(0))
+        self.reset()
+        return out
+
+    def _run(self) -> tuple[np.ndarray, np.ndarray]:
+        buf = np.concatenate(self._parts) if len(self._parts) > 1 else self._parts[0]
+        first = self._next_centre - self.delay - self._start  # offset of the first input needed
+        seg = buf[first:] if first >= 0 else buf[:0]
+        n_full = len(self.h) - 1
+        k = (len(seg) - 1 - n_full) // self.q + 1 if len(seg) > n_full else 0
+        if k <= 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        y = sps.upfirdn(self.h, seg, up=1, down=self.q)
+        m0 = n_full // self.q  # first output with full overlap
+        y = y[m0:m0 + k]
+        centres = self._next_centre + self.q * np.arange(k, dtype=np.int64)
+        self._next_centre += k * self.q
+        keep_from = self._next_centre - self.delay - self._start
+        rest = buf[keep_from:]
+        self._start += keep_from
+        self._parts, self._have = [rest], len(rest)
+        return centres, y
+
+
+class WindowRms:
+    """r.m.s. over windows of n samples aligned on sample indices that are multiples of n.
+    Blocks are buffered and reduced in batches (vectorised); only window sums are kept."""
+
+    def __init__(self, n: int, batch: int = 1 << 20):
+        self.n, self.batch = n, batch
+        self._sumsq: dict[int, float] = {}
+        self._count: dict[int, int] = {}
+        self._idx: list[int] = []
+        self._x: list[np.ndarray] = []
+        self._have = 0
+
+    def push(self, first_index: int, x: np.ndarray) -> None:
+        if len(x):
+            self._idx.append(first_index)  # block starts only: no per-sample index array
+            self._x.append(x)
+            self._have += len(x)
+            if self._have >= self.batch:
+                self._reduce()
+
+    def _reduce(self) -> None:
+        if not self._have:
+            return
+        firsts = np.array(self._idx, np.int64)
+        lens = np.array([len(x) for x in self._x], np.int64)
+        x = np.concatenate(self._x).astype(np.float64)
+        self._idx, self._x, self._have = [], [], 0
+        pos = np.concatenate([[0], np.cumsum(lens)[:-1]])  # each block's position in the batch
+        # Segments: each block, cut again where a window boundary (index % n == 0) falls inside.
+        cuts = [pos]
+        k0 = (-firsts) % self.n
+        for j in range(int(np.max(lens) // self.n) + 1):
+            inside = k0 + j * self.n
+            ok = (inside > 0) & (inside < lens)
+            cuts.append(pos[ok] + inside[ok])
+        starts = np.unique(np.concatenate(cuts))
+        block = np.searchsorted(pos, starts, side="right") - 1
+        windows = (firsts[block] + starts - pos[block]) // self.n
+        sums = np.add.reduceat(x * x, starts)
+        counts = np.diff(np.append(starts, len(x)))
+        for k, sq, c in zip(windows.tolist(), sums.tolist(), counts.tolist()):
+            self._sumsq[k] = self._sumsq.get(k, 0.0) + sq
+            self._count[k] = self._count.get(k, 0) + c
+
+    def result(self, min_fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        """(centre sample index, r.m.s.) of the windows at least ``min_fraction`` full (a gap
+        can leave a window short)."""
+        self._reduce()
+        keys = np.array(sorted(k for k, c in self._count.items() if c >= min_fraction * self.n), dtype=np.int64)
+        if len(keys) == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        r = np.sqrt(np.array([self._sumsq[k] / self._count[k] for k in keys]))
+        return keys * self.n + self.n // 2, r
+
+
+def psd_db(psd: np.ndarray) -> np.ndarray:
+    """PSD in dB re 1 (m/s²)²/Hz, floored so a zero bin does not give -inf."""
+    return 10.0 * np.log10(np.maximum(np.asarray(psd, np.float64), 1e-20))
+
+
+# --- the time base --------------------------------------------------------------------------
+
+class RouteClock:
+    """Host clock → GPS UTC (one offset), and GPS UTC → distance along the route from the
+    /gps/fix positions, which arrive during the pass over the acceleration."""
+
+    def __init__(self, offset_ns: int, distance_timeline: bool):
+        self.offset_ns = offset_ns  # host − UTC (0 when the recording has no valid fix)
+        self.distance_timeline = distance_timeline
+        self._utc: list[int] = []
+        self._lat: list[float] = []
+        self._lon: list[float] = []
+        self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def add_fix(self, msg) -> None:
+        """A foxglove.LocationFix (its timestamp is GPS UTC)."""
+        lat, lon = float(msg.latitude), float(msg.longitude)
+        t = msg.timestamp.ToNanoseconds()
+        if t > 0 and math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180:
+            self._utc.append(t)
+            self._lat.append(lat)
+            self._lon.append(lon)
+            self._arrays = None
+
+    @property
+    def positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(utc_ns, lat, lon, cumulative distance m) in time order."""
+        if self._arrays is None:
+            t = np.array(self._utc, np.int64)
+            o = np.argsort(t, kind="stable")
+            lat, lon = np.array(self._lat, float)[o], np.array(self._lon, float)[o]
+            self._arrays = (t[o], lat, lon, cumulative_distance_m(lat, lon))
+        return self._arrays
+
+    @property
+    def last_fix_utc_ns(self) -> int | None:
+        return max(self._utc[-8:]) if self._utc else None
+
+    def utc(self, host_ns) -> np.ndarray:
+        return np.asarray(host_ns, np.int64) - self.offset_ns
+
+    def distance(self, utc_ns) -> np.ndarray:
+        t, _, _, d = self.positions
+        if len(t) == 0:
+            return np.zeros(np.shape(utc_ns), np.int64)
+        return np.floor(np.interp(np.asarray(utc_ns, np.float64), t.astype(np.float64), d)).astype(np.int64)
+
+
+def _indexes(rr, clock: RouteClock, utc_ns, sample_index=None) -> list:
+    utc_ns = np.asarray(utc_ns, np.int64)
+    cols = [rr.TimeColumn(TIMELINE_UTC, timestamp=utc_ns.astype("datetime64[ns]"))]
+    if clock.distance_timeline:
+        cols.append(rr.TimeColumn(TIMELINE_DISTANCE, sequence=clock.distance(utc_ns)))
+    if sample_index is not None:
+        cols.append(rr.TimeColumn(TIMELINE_SAMPLE, sequence=np.asarray(sample_index, np.int64)))
+    return cols
+
+
+def _clock_offset_ns(recording: Recording) -> int | None:
+    """The host − UTC offset as the analysis computes it by default (processing/speed.py)."""
+    from .speed import speed_track
+
+    latency = float(recording.config.get("gps", {}).get("output_latency_s", 0.0))
+    _, mapping = speed_track(recording.fixes, latency_s=latency)
+    return mapping.offset_ns if mapping else None
+
+
+def iter_blocks_and_fixes(recording: Recording, channel: str, clock: RouteClock):
+    """The blocks of one channel in sample order (as ``Recording.blocks``), handing the
+    /gps/fix positions met on the way to ``clock``: one pass instead of two."""
+    topic = fmt.accel_topic(channel)
+    location_fix = fmt.TOPIC_MESSAGES[fmt.TOPIC_FIX]
+    for p in recording.parts:
+        for t, msg in iter_part(p.path, topics={topic, fmt.TOPIC_FIX}):
+            if t == fmt.TOPIC_FIX:
+                clock.add_fix(location_fix.FromString(msg.data))
+            else:
+                yield decode_block(t, msg)
+
+
+# --- the acceleration stream -----------------------------------------------------------------
+
+class ChannelReplay:
+    """Receives the blocks of one channel in order; sends acceleration (full rate or decimated)
+    in batches, and the 1-s r.m.s. at the end.
+
+    A batch is sent only up to the last position received, so that every sample's distance is
+    interpolated between real fixes; samples are held back at most ``max_hold_s`` (a long
+    position outage: their distance is then held at the last fix's).
+    """
+
+    def __init__(self, rr, stream, channel: str, rate_hz: float, clock: RouteClock, cfg: ReplayConfig, summary: ReplaySummary):
+        self.rr, self.stream, self.channel, self.rate, self.clock, self.summary = rr, stream, channel, rate_hz, clock, summary
+        self.entity = f"/accel/{channel}"
+        self.q = decimation_factor(rate_hz, cfg.full_rate_limit_hz)
+        self.decimator = FirDecimator(self.q, anti_alias_taps(self.q, cfg.stopband_db)) if self.q > 1 else None
+        self.rms = WindowRms(max(1, int(round(cfg.rms_window_s * rate_hz))))
+        self.batch = max(1, int(cfg.batch_s * rate_hz / self.q))
+        self.max_hold = max(self.batch, int(cfg.max_hold_s * rate_hz / self.q))
+        self._idx: list[np.ndarray] = []
+        self._val: list[np.ndarray] = []
+        self._pending = 0
+        self._expected: int | None = None
+        self._runs: list[tuple[int, int]] = []  # (first sample index, its host time) of each run without a gap
+        summary.decimation[channel] = self.q
+
+    def feed(self, b: BlockRecord) -> None:
+        if self._expected is None or b.first_sample_index != self._expected:
+            # A gap (or the start): a new run; the decimator does not filter across it.
+            if self.decimator is not None:
+                self._take(*self.decimator.flush())
+            self._runs.append((b.first_sample_index, b.first_sample_time_ns))
+        x = b.samples
+        self._expected = b.first_sample_index + len(x)
+        self.rms.push(b.first_sample_index, x)
+        if self.decimator is None:
+            self._take(b.first_sample_index + np.arange(len(x), dtype=np.int64), x)
+        else:
+            self._take(*self.decimator.push(b.first_sample_index, x))
+        if self._pending >= self.batch:
+            self._send(final=False)
+
+    def _host_time(self, idx: np.ndarray) -> np.ndarray:
+        # Sample i of a run was taken at t_run + (i − i_run)/rate (docs/recording-format.md).
+        starts = np.array([i for i, _ in self._runs], np.int64)
+        k = np.searchsorted(starts, idx, side="right") - 1
+        t0 = np.array([t for _, t in self._runs], np.int64)[k]
+        return t0 + np.round((idx - starts[k]) * (1e9 / self.rate)).astype(np.int64)
+
+    def _take(self, idx: np.ndarray, val: np.ndarray) -> None:
+        if len(idx):
+            self._idx.append(idx)
+            self._val.append(val)
+            self._pending += len(idx)
+
+    def _send(self, final: bool) -> None:
+        if not self._pending:
+            return
+        idx = np.concatenate(self._idx)
+        val = np.concatenate(self._val)
+        utc = self.clock.utc(self._host_time(idx))
+        cut = len(idx)
+        if self.clock.distance_timeline and not final and len(idx) <= self.max_hold:
+            last = self.clock.last_fix_utc_ns
+            cut = 0 if last is None else int(np.searchsorted(utc, last, side="right"))
+        self._idx, self._val, self._pending = [idx[cut:]], [val[cut:]], len(idx) - cut
+        if cut == 0:
+            return
+        self.rr.send_columns(self.entity, indexes=_indexes(self.rr, self.clock, utc[:cut], idx[:cut]),
+                             columns=self.rr.Scalars.columns(scalars=val[:cut].astype(np.float64)), recording=self.stream)
+        self.summary.add(self.entity, cut)
+
+    def finish(self) -> None:
+        if self.decimator is not None:
+            self._take(*self.decimator.flush())
+        self._send(final=True)
+        rr = self.rr
+        name = f"{self.channel} (full rate, {self.rate:g} S/s)" if self.q == 1 else \
+            f"{self.channel} (decimated ×{self.q} to {self.rate / self.q:g} S/s, FIR anti-alias)"
+        rr.log(self.entity, rr.SeriesLines(names=name, widths=0.75), static=True, recording=self.stream)
+        idx, r = self.rms.result()
+        if len(idx):
+            ent = f"/rms_1s/{self.channel}"
+            rr.send_columns(ent, indexes=_indexes(rr, self.clock, self.clock.utc(self._host_time(idx)), idx),
+                            columns=rr.Scalars.columns(scalars=r), recording=self.stream)
+            rr.log(ent, rr.SeriesLines(names=f"{self.channel} 1-s r.m.s.", widths=2.0), static=True, recording=self.stream)
+            self.summary.add(ent, len(idx))
+
+
+class _TeeRecording:
+    """The recording as the analysis sees it, with the analysed channel's blocks also handed to
+    the replay as the analysis reads them (and the positions to the clock): one pass over the
+    acceleration serves both. If the analysis did not read that channel exactly once from start
+    to end, ``complete`` stays False and the replay reads it itself."""
+
+    def __init__(self, recording: Recording, channel: str, sink: ChannelReplay, clock: RouteClock):
+        self._rec, self._channel, self._sink, self._clock = recording, channel, sink, clock
+        self._used = False
+        self.complete = False
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+    def blocks(self, channel: str):
+        if channel != self._channel or self._used:
+            yield from self._rec.blocks(channel)
+            return
+        self._used = True
+        for b in iter_blocks_and_fixes(self._rec, channel, self._clock):
+            self._sink.feed(b)
+            yield b
+        self.complete = True
+
+
+# --- the whole replay --------------------------------------------------------------------------
+
+def blueprint(channels: list[str]):
+    import rerun.blueprint as rrb
+
+    accel = [f"/accel/{c}" for c in channels]
+    rms = [f"/rms_1s/{c}" for c in channels] + ["/sequences/rms_ms2"]
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.MapView(origin="/gps", contents=["/gps/position", "/gps/track"], name="Route (GPS)"),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="/gps/speed_kmh", name="Speed (km/h)"),
+                    rrb.TimeSeriesView(origin="/", contents=accel, name="Vertical acceleration (m/s²)"),
+                    rrb.TimeSeriesView(origin="/", contents=rms, name="r.m.s. (m/s²): 1 s and per sequence"),
+                ),
+                column_shares=[2, 3],
+            ),
+            rrb.Horizontal(
+                rrb.Tabs(
+                    rrb.TensorView(origin="/spectrogram", name="Spectrogram (dB)"),
+                    rrb.BarChartView(origin="/sequences/psd_db", name="PSD of the sequence (dB)"),
+                    rrb.TimeSeriesView(origin="/", contents=["/sequences/bounce_hz", "/sequences/bending_hz"],
+                                       name="Peaks (Hz)"),
+                ),
+                rrb.Tabs(
+                    rrb.DataframeView(origin="/sequences/table", name="Sequences"),
+                    rrb.TextLogView(origin="/", contents=["/events", "/sequences/flags"], name="Events and flags"),
+                    rrb.TextDocumentView(origin="/about", name="About"),
+                ),
+            ),
+            row_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=TIMELINE_UTC),
+        collapse_panels=False,
+    )
+
+
+def _opt(values) -> np.ndarray:
+    return np.array([np.nan if v is None else float(v) for v in values], np.float64)
+
+
+def replay(recording: Recording, stream, cfg: ReplayConfig = ReplayConfig()) -> ReplaySummary:
+    """Log ``recording`` into the Rerun ``stream`` (a RecordingStream with its sink set)."""
+    import rerun as rr
+
+    from .analysis import AnalysisConfig, analyse
+
+    summary = ReplaySummary()
+    channels = recording.channels
+    if not channels:
+        raise ReplayError(f"{recording.path}: the recording has no acceleration channel")
+    channel = cfg.channel or channels[0]
+    if channel not in channels:
+        raise ReplayError(f"{recording.path}: no channel {channel!r} (channels: {', '.join(channels)})")
+    rate = float(recording.session.get("sample_rate_hz", "0") or 0)
+    if rate <= 0:
+        raise ReplayError(f"{recording.path}: no sample rate in the session metadata")
+
+    offset = _clock_offset_ns(recording)
+    summary.gps_offset_s = None if offset is None else offset / 1e9
+    if offset is None:
+        summary.notes.append("no valid GPS fix: gps_time is the host clock, not GPS UTC")
+    clock = RouteClock(offset or 0, distance_timeline=recording.message_count(fmt.TOPIC_FIX) > 0)
+
+    # Acceleration: the analysed channel (and the positions) ride along with the analysis's pass.
+    sinks = {c: ChannelReplay(rr, stream, c, rate, clock, cfg, summary) for c in channels}
+    tee = _TeeRecording(recording, channel, sinks[channel], clock)
+    analysis = analyse(tee, AnalysisConfig(channel=channel))
+    if not tee.complete:
+        log.warning("the analysis did not stream %s once; reading it again for the replay", channel)
+        summary.rows.pop(f"/accel/{channel}", None)
+        clock = RouteClock(clock.offset_ns, clock.distance_timeline)
+        sinks = {c: ChannelReplay(rr, stream, c, rate, clock, cfg, summary) for c in channels}
+        for b in iter_blocks_and_fixes(recording, channel, clock):
+            sinks[channel].feed(b)
+    for c in channels:
+        if c != channel:
+            for b in recording.blocks(c):
+                sinks[c].feed(b)
+        sinks[c].finish()
+    if analysis.gps_offset_s is not None and offset is not None and abs(analysis.gps_offset_s - offset / 1e9) > 1e-6:
+        summary.notes.append(f"clock offset differs from the analysis's ({analysis.gps_offset_s:+.6f} s)")
+
+    utc, lat, lon, _ = clock.positions
+    summary.timelines = [TIMELINE_UTC] + ([TIMELINE_DISTANCE] if clock.distance_timeline else []) + [TIMELINE_SAMPLE]
+    if len(utc) == 0:
+        summary.notes.append("no GPS position: nothing on the map" + ("" if clock.distance_timeline else ", no distance_m timeline"))
+
+    # GPS: speed of the valid fixes that have one (never a speed not measured), positions, track.
+    fixes = [f for f in recording.fixes if f.valid and f.speed_known and f.gps_time_ns > 0]
+    if fixes:
+        t = np.array([f.gps_time_ns for f in fixes], np.int64)
+        order = np.argsort(t, kind="stable")
+        v = np.array([f.speed_mps * 3.6 for f in fixes])[order]
+        rr.send_columns("/gps/speed_kmh", indexes=_indexes(rr, clock, t[order]), columns=rr.Scalars.columns(scalars=v),
+                        recording=stream)
+        rr.log("/gps/speed_kmh", rr.SeriesLines(names="GPS speed (valid fixes)"), static=True, recording=stream)
+        summary.add("/gps/speed_kmh", len(v))
+    if len(utc):
+        latlon = np.column_stack([lat, lon])
+        rr.send_columns("/gps/position", indexes=_indexes(rr, clock, utc),
+                        columns=rr.GeoPoints.columns(positions=latlon), recording=stream)
+        rr.log("/gps/position", rr.GeoPoints.from_fields(radii=-6.0, colors=[230, 40, 40]), static=True, recording=stream)
+        summary.add("/gps/position", len(latlon))
+        cut = np.flatnonzero(np.diff(utc) > cfg.max_track_gap_s * 1e9) + 1
+        strips = [s for s in np.split(latlon, cut) if len(s) >= 2]
+        if strips:
+            rr.log("/gps/track", rr.GeoLineStrings(lat_lon=strips, radii=-2.0, colors=[40, 90, 230]), static=True,
+                   recording=stream)
+            summary.add("/gps/track", len(strips))
+
+    # Events, on the host clock.
+    if recording.events:
+        ev = sorted(recording.events, key=lambda e: e.time_ns)
+        text = []
+        for e in ev:
+            extra = f" ({e.lost_samples} samples lost from index {e.sample_index})" if e.lost_samples else ""
+            text.append(f"{e.kind}: {e.message}{extra}" + (f" [{e.source}]" if e.source else ""))
+        rr.send_columns("/events", indexes=_indexes(rr, clock, clock.utc([e.time_ns for e in ev])),
+                        columns=rr.TextLog.columns(text=text, level=[EVENT_LEVELS.get(e.kind, "INFO") for e in ev]),
+                        recording=stream)
+        summary.add("/events", len(ev))
+
+    _log_sequences(rr, stream, clock, analysis, cfg, summary)
+    _log_about(rr, stream, recording, channel, rate, analysis, summary)
+    try:
+        stream.flush()
+    except RuntimeError as exc:  # the sink is gone: a viewer that closed or never started
+        raise ReplayError(f"Rerun could not deliver the data: {str(exc).splitlines()[0]}") from None
+    return summary
+
+
+def _log_sequences(rr, stream, tb: RouteClock, analysis, cfg: ReplayConfig, summary: ReplaySummary) -> None:
+    seqs = analysis.sequences
+    t = tb.utc([s.start_time_ns for s in seqs])
+    rr.send_columns("/sequences/rms_ms2", indexes=_indexes(rr, tb, t),
+                    columns=rr.Scalars.columns(scalars=[s.rms_ms2 for s in seqs]), recording=stream)
+    rr.log("/sequences/rms_ms2", rr.SeriesPoints(names="sequence r.m.s.", marker_sizes=4.0), static=True, recording=stream)
+    summary.add("/sequences/rms_ms2", len(seqs))
+    for name in ("bounce_hz", "bending_hz"):
+        keep = [i for i, s in enumerate(seqs) if getattr(s, name) is not None]
+        if keep:
+            rr.send_columns(f"/sequences/{name}", indexes=_indexes(rr, tb, t[keep]),
+                            columns=rr.Scalars.columns(scalars=[getattr(seqs[i], name) for i in keep]), recording=stream)
+            rr.log(f"/sequences/{name}", rr.SeriesPoints(names=name.replace("_hz", " peak"), marker_sizes=4.0), static=True,
+                   recording=stream)
+            summary.add(f"/sequences/{name}", len(keep))
+    # The table: one row per sequence, at its start (absent values as NaN / "").
+    rr.send_columns("/sequences/table", indexes=_indexes(rr, tb, t), columns=rr.AnyValues.columns(
+        sequence=np.array([s.index for s in seqs], np.int64),
+        duration_s=np.array([s.duration_s for s in seqs]),
+        speed_kmh=_opt(s.speed_kmh for s in seqs),
+        rms_ms2=np.array([s.rms_ms2 for s in seqs]),
+        bounce_hz=_opt(s.bounce_hz for s in seqs),
+        bending_hz=_opt(s.bending_hz for s in seqs),
+        dominant=[s.dominant or "" for s in seqs],
+        flags=[",".join(s.flags) for s in seqs]), recording=stream)
+    summary.add("/sequences/table", len(seqs))
+    flagged = [i for i, s in enumerate(seqs) if s.flags]
+    if flagged:
+        rr.send_columns("/sequences/flags", indexes=_indexes(rr, tb, t[flagged]), columns=rr.TextLog.columns(
+            text=[f"sequence {seqs[i].index}: {', '.join(seqs[i].flags)}" for i in flagged], level=["WARN"] * len(flagged)),
+            recording=stream)
+        summary.add("/sequences/flags", len(flagged))
+    # Spectrogram: the sequences' Welch PSDs (the analysis's Δf) up to spectrogram_max_hz.
+    f = np.asarray(analysis.frequencies_hz)
+    with_psd = [i for i, s in enumerate(seqs) if s.psd is not None]
+    if len(f) and with_psd:
+        keep = f <= cfg.spectrogram_max_hz
+        db = np.stack([psd_db(seqs[i].psd[keep]) for i in with_psd])  # (sequence, frequency)
+        # Rerun tensors do not batch, so this is one call per sequence (a few hundred per hour).
+        fk = f[keep]
+        for row, i in zip(db, with_psd):
+            stream.set_time(TIMELINE_UTC, timestamp=np.datetime64(int(t[i]), "ns"))
+            if tb.distance_timeline:
+                stream.set_time(TIMELINE_DISTANCE, sequence=int(tb.distance([t[i]])[0]))
+            rr.log("/sequences/psd_db", rr.BarChart(row, abscissa=fk), recording=stream)
+        stream.reset_time()
+        summary.add("/sequences/psd_db", len(with_psd))
+        # Frequency downwards (30 Hz at the top row), sequences left to right in time.
+        image = db.T[::-1].astype(np.float32)
+        rr.log("/spectrogram", rr.Tensor(image, dim_names=[f"frequency {f[keep][-1]:g}→0 Hz", "sequence"]), static=True,
+               recording=stream)
+        summary.add("/spectrogram", 1)
+
+
+def _log_about(rr, stream, recording: Recording, channel: str, rate: float, analysis, summary: ReplaySummary) -> None:
+    s = recording.session
+    lines = [f"# {s.get('label') or 'carbody recording'}", "",
+             f"- session `{s.get('session_id', '?')}`, {len(recording.parts)} part(s){' (recovered)' if recording.recovered else ''}",
+             f"- route: {s.get('route', '')}; vehicle: {s.get('vehicle', '')}",
+             f"- {rate:g} S/s; channels: {', '.join(recording.channels)}; analysed: {channel}"]
+    for c, q in summary.decimation.items():
+        lines.append(f"- /accel/{c}: " + ("full rate" if q == 1 else f"decimated ×{q} ({rate / q:g} S/s) by a linear-phase "
+                                          "Kaiser FIR (pass band 0.8, stop band 1.0 of the new Nyquist, 60 dB design)"))
+    if summary.gps_offset_s is not None:
+        lines.append(f"- gps_time = host clock − {summary.gps_offset_s:+.3f} s (GPS UTC, the analysis's mapping)")
+    lines.append(f"- {len(analysis.sequences)} sequences of {analysis.config.sequence_s:g} s; "
+                 "spectrogram: their Welch PSDs in dB re 1 (m/s²)²/Hz")
+    lines.extend(f"- note: {n}" for n in summary.notes)
+    rr.log("/about", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True, recording=stream)
+
+
+# --- CLI ----------------------------------------------------------------------------------------
+
+def register(sub) -> None:
+    p = sub.add_parser("replay", help="replay a recording in Rerun (map, speed, acceleration, sequences, spectrogram)",
+                       description="Replay a part or session in Rerun on GPS-time and distance timelines. "
+                                   "Without an option: --spawn when a display is available, else --save.")
+    p.add_argument("path", metavar="SESSION", help="a session folder or one part-NNNN.mcap")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--save", metavar="FILE.rrd", help="write a Rerun file (default without a display: SESSION.rrd beside the session)")
+    out.add_argument("--spawn", action="store_true", help="start the Rerun viewer and stream into it")
+    out.add_argument("--serve", action="store_true", help="serve the web viewer on localhost only (until Ctrl-C)")
+    p.add_argument("--channel", default="", help="channel to analyse for sequences and spectrogram (default: the first)")
+    p.add_argument("--full-rate-limit", type=float, default=ReplayConfig.full_rate_limit_hz, metavar="HZ",
+                   help="acceleration above this rate is decimated with an anti-alias FIR (default 2000)")
+    p.add_argument("--port", type=int, default=9090, help="with --serve: web viewer (HTTP) port (default 9090)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="with --serve: the viewer's gRPC port (default 9876)")
+    p.set_defaults(func=cmd_replay)
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+
+
+def default_rrd_path(path: Path) -> Path:
+    """Beside the session, never inside it (a session folder is never written to)."""
+    path = path.resolve()
+    if path.is_dir():
+        return path.with_name(path.name + ".rrd")
+    return path.parent.with_name(f"{path.parent.name}-{path.stem}.rrd")
+
+
+def rerun_executable() -> str:
+    here = Path(sys.executable).with_name("rerun")
+    if here.exists():
+        return str(here)
+    found = shutil.which("rerun")
+    if not found:
+        raise ReplayError("the Rerun viewer (rerun) is not installed: pip install rerun-sdk")
+    return found
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """Stop the viewer's process group (TERM, then KILL after 5 s)."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        proc.poll()  # reap the wrapper, so only live members keep the group
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def cmd_replay(args) -> int:
+    import rerun as rr
+
+    for name, port in (("--port", args.port), ("--grpc-port", args.grpc_port)):
+        if not 0 < port < 65536:
+            raise ReplayError(f"{name} must be a TCP port (1–65535), got {port}")
+    if not args.full_rate_limit > 0:
+        raise ReplayError(f"--full-rate-limit must be > 0, got {args.full_rate_limit:g}")
+    try:
+        recording = Recording(args.path)
+    except LoggerError as exc:
+        raise ReplayError(str(exc)) from None
+    cfg = ReplayConfig(channel=args.channel, full_rate_limit_hz=args.full_rate_limit)
+    bp = blueprint(recording.channels)
+    stream = rr.RecordingStream("carbody")
+    stream.set_log_time_enabled(False)  # our own timelines only; no wall clock of the replay
+    stream.set_log_tick_enabled(False)
+    mode = "save" if args.save else "spawn" if args.spawn else "serve" if args.serve else ("spawn" if has_display() else "save")
+    target = Path(args.save) if args.save else default_rrd_path(Path(args.path))
+    tmpdir = None
+    if mode == "serve":
+        tmpdir = tempfile.mkdtemp(prefix="carbody-replay-")
+        target = Path(tmpdir) / "replay.rrd"
+    if mode == "spawn":
+        if sys.platform.startswith("linux") and not has_display():
+            raise ReplayError("--spawn needs a display (DISPLAY/WAYLAND_DISPLAY not set): use --save FILE.rrd or --serve")
+        try:
+            # The viewer next to this Python (a venv's bin is often not on PATH).
+            rr.spawn(recording=stream, default_blueprint=bp, executable_path=rerun_executable())
+        except (RuntimeError, OSError) as exc:
+            raise ReplayError(f"cannot start the Rerun viewer: {str(exc).splitlines()[0]}") from None
+    else:
+        if target.exists() and target.is_dir():
+            raise ReplayError(f"{target}: is a folder")
+        if any(target.resolve().parent == p.path.resolve().parent for p in recording.parts):
+            raise ReplayError(f"{target}: inside the session folder; a session is never written to (save it beside)")
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ReplayError(f"{target.parent}: cannot create ({exc.strerror})") from None
+        rr.save(target, default_blueprint=bp, recording=stream)
+    summary = replay(recording, stream, cfg)
+    stream.disconnect()
+    for n in summary.notes:
+        log.warning("%s", n)
+    what = ", ".join(f"{e} {n}" for e, n in sorted(summary.rows.items()))
+    if mode == "save":
+        print(f"carbody replay: {target} ({target.stat().st_size / 1e6:.1f} MB): {what}")
+        print(f"open with: rerun {target}")
+    elif mode == "spawn":
+        print(f"carbody replay: streamed to the viewer: {what}")
+    else:
+        cmd = [rerun_executable(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
+               "--port", str(args.grpc_port), str(target)]
+        print(f"carbody replay: serving on http://127.0.0.1:{args.port} (localhost only); Ctrl-C to stop", flush=True)
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # a plain kill also cleans up
+        # Its own process group: the `rerun` entry point is a wrapper that starts the viewer
+        # binary as a child; stopping the group stops both.
+        proc = subprocess.Popen(cmd, start_new_session=True)
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:
+            return 0
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            _stop_group(proc)
+            shutil.rmtree(tmpdir, ignore_errors=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m processing.replay SESSION ...`` until the dispatcher registers the subcommand."""
+    parser = argparse.ArgumentParser(prog="carbody")
+    register(parser.add_subparsers(dest="command", required=True))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] != "replay":
+        argv.insert(0, "replay")
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ProcessingError, LoggerError, OSError) as exc:
+        print(f"carbody: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
