@@ -1,54 +1,177 @@
-"""``carbody analyse``: sequences, r.m.s., spectra and peaks per speed bin."""
+"""``carbody analyse``, ``carbody report`` and ``carbody import`` (docs/analysis.md)."""
 
 from __future__ import annotations
 
 import json
+import sys
 
 from . import AnalysisError
 
 
 def register(sub) -> None:
-    p = sub.add_parser("analyse", aliases=["analyze"], help="sequences, r.m.s., spectra, peaks per speed bin",
-                       description="Cut a recording into sequences and summarise them per speed bin.")
-    p.add_argument("paths", nargs="+", metavar="PATH", help="a part or session folder (several: analysed one by one)")
-    p.add_argument("--json", action="store_true", help="print the sequences and bins as JSON")
+    p = sub.add_parser("analyse", aliases=["analyze"], help="sequences, r.m.s., spectra, peaks, comfort per speed bin",
+                       description="Cut recordings into sequences and summarise them per speed bin. Several sessions "
+                                   "are analysed in parallel on the machine's cores.")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="a part or session folder (several: one analysis each)")
+    p.add_argument("--json", action="store_true", help="print the analysis as JSON (docs/analysis.md)")
+    p.add_argument("--out", metavar="DIR", help="write sequences, bins, comfort_zones as .csv and .parquet here")
     add_analysis_options(p)
     p.set_defaults(func=cmd_analyse)
 
+    r = sub.add_parser("report", help="one self-contained HTML report of one or more sessions",
+                       description="Analyse sessions and write DIR/report.html (figures embedded) and every figure as PNG.")
+    r.add_argument("paths", nargs="+", metavar="SESSION", help="session folders or parts")
+    r.add_argument("--out", required=True, metavar="DIR", help="report folder (created)")
+    r.add_argument("--model-params", default="series_21_76", metavar="SET",
+                   help="vehicle model parameter set for the overlays (built-in name or TOML; default series_21_76)")
+    r.add_argument("--no-model", action="store_true", help="no model overlays")
+    add_analysis_options(r)
+    r.set_defaults(func=cmd_report)
+
+    i = sub.add_parser("import", help="make a carbody session from another logger's acceleration file and an NMEA capture",
+                       description="Acceleration from CSV (one column per channel; a time column or --rate/--start) or "
+                                   "NI TDMS (--channel), speed from an NMEA capture aligned by GPS UTC.")
+    i.add_argument("--accel", required=True, metavar="FILE", help="CSV or TDMS file")
+    i.add_argument("--rate", type=float, metavar="HZ", help="sample rate (CSV without a time column; TDMS without wf_increment)")
+    i.add_argument("--start", metavar="ISO8601", help="UTC time of the first sample, e.g. 2024-06-14T06:30:00Z")
+    i.add_argument("--nmea", metavar="CAPTURE", help="raw NMEA capture of the GPS receiver (without: speed unknown)")
+    i.add_argument("--out", required=True, metavar="SESSION_DIR", help="session folder to create")
+    i.add_argument("--channel", action="append", default=[], metavar="NAME",
+                   help="CSV column or TDMS channel ('group/channel' or 'channel') to import (repeatable; default all)")
+    i.add_argument("--time-column", metavar="NAME", help="CSV column holding the sample time (s, or ISO 8601 UTC)")
+    i.add_argument("--units", default="m/s^2", choices=["m/s^2", "g"], help="unit of the acceleration values")
+    i.add_argument("--label", default="", help="session label")
+    i.add_argument("--coupling", default="", help="coupling of the source logger, recorded with the channels (e.g. AC)")
+    i.add_argument("--ac-coupling-hz", type=float, metavar="HZ", help="its AC-coupling corner, recorded with the channels")
+    i.set_defaults(func=cmd_import)
+
+
+def _pair(text: str, name: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise AnalysisError(f"{name} expects LOW,HIGH in Hz, got {text!r}") from None
+    if not 0 <= lo < hi:
+        raise AnalysisError(f"{name} expects 0 <= LOW < HIGH, got {text!r}")
+    return lo, hi
+
 
 def add_analysis_options(p) -> None:
-    p.add_argument("--channel", default="", help="channel to analyse (default: the first)")
+    p.add_argument("--channel", default="", help="channel to analyse (default: the first with samples)")
     p.add_argument("--sequence", type=float, default=20.0, metavar="SECONDS", help="sequence length (default 20)")
     p.add_argument("--df", type=float, default=0.1, metavar="HZ", help="PSD resolution (default 0.1)")
     p.add_argument("--bin-width", type=float, default=10.0, metavar="KMH", help="speed bin width (default 10)")
+    p.add_argument("--bin-edges", metavar="KMH,KMH,...", help="explicit speed bin edges instead of --bin-width")
+    p.add_argument("--bounce-band", default="0.8,2.5", metavar="LO,HI", help="bounce peak search band, Hz (default 0.8,2.5)")
+    p.add_argument("--bending-band", default="6,12", metavar="LO,HI", help="bending peak search band, Hz (default 6,12)")
+    p.add_argument("--rms-band", default="0.5,20", metavar="LO,HI", help="band of the band-limited r.m.s., Hz (default 0.5,20)")
     p.add_argument("--max-speed-gap", type=float, default=3.0, metavar="SECONDS", help="longest fix gap bridged (default 3)")
+    p.add_argument("--max-speed-range", type=float, default=10.0, metavar="KMH",
+                   help="a sequence whose speed varies more is flagged speed_varying (default 10)")
     p.add_argument("--include-flagged", action="store_true", help="use flagged sequences in the bins too")
+    p.add_argument("--chain-correction", action="store_true",
+                   help="correct the spectra for the AC coupling and sensor roll-off (values recorded with the channel, else defaults)")
+    p.add_argument("--ac-coupling-hz", type=float, metavar="HZ", help="AC-coupling corner to use (overrides the recorded value; 0: none)")
+    p.add_argument("--sensor-highpass-hz", type=float, metavar="HZ", help="sensor roll-off corner to use (0: none)")
+    p.add_argument("--jobs", type=int, default=0, metavar="N", help="processes for several sessions (default: all cores)")
 
 
 def analysis_config(args):
     from .analysis import AnalysisConfig
 
-    for name, value in (("--sequence", args.sequence), ("--df", args.df), ("--bin-width", args.bin_width), ("--max-speed-gap", args.max_speed_gap)):
+    for name, value in (("--sequence", args.sequence), ("--df", args.df), ("--bin-width", args.bin_width),
+                        ("--max-speed-gap", args.max_speed_gap), ("--max-speed-range", args.max_speed_range)):
         if not value > 0:
             raise AnalysisError(f"{name} must be > 0, got {value:g}")
     if args.sequence < 1.0 / args.df:
         raise AnalysisError(f"--sequence {args.sequence:g} s is shorter than one PSD segment (1/--df = {1 / args.df:g} s)")
+    edges = ()
+    if args.bin_edges:
+        try:
+            edges = tuple(float(v) for v in args.bin_edges.split(",") if v.strip())
+        except ValueError:
+            raise AnalysisError(f"--bin-edges expects KMH,KMH,..., got {args.bin_edges!r}") from None
+        if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])):
+            raise AnalysisError(f"--bin-edges must be at least two increasing speeds, got {args.bin_edges!r}")
+    for name in ("ac_coupling_hz", "sensor_highpass_hz"):
+        v = getattr(args, name)
+        if v is not None and not v >= 0:
+            raise AnalysisError(f"--{name.replace('_', '-')} must be >= 0, got {v:g}")
     return AnalysisConfig(channel=args.channel, sequence_s=args.sequence, df_hz=args.df, bin_width_kmh=args.bin_width,
-                          max_speed_gap_s=args.max_speed_gap, include_flagged=args.include_flagged)
+                          bin_edges_kmh=edges, bounce_band_hz=_pair(args.bounce_band, "--bounce-band"),
+                          bending_band_hz=_pair(args.bending_band, "--bending-band"), rms_band_hz=_pair(args.rms_band, "--rms-band"),
+                          max_speed_gap_s=args.max_speed_gap, max_speed_range_kmh=args.max_speed_range,
+                          include_flagged=args.include_flagged, chain_correction=args.chain_correction,
+                          ac_coupling_hz=args.ac_coupling_hz, sensor_highpass_hz=args.sensor_highpass_hz)
+
+
+def _run_analyses(args, cfg, with_route: bool = False):
+    from .batch import analyse_many
+
+    results = analyse_many(args.paths, cfg, jobs=args.jobs or None, progress=not getattr(args, "json", False),
+                           with_route=with_route)
+    good = [a for _, a, _ in results if a is not None]
+    errors = [(p, e) for p, a, e in results if a is None]
+    return good, errors
+
+
+def _raise_errors(errors, total: int) -> None:
+    if not errors:
+        return
+    if total == 1:
+        raise AnalysisError(errors[0][1])
+    raise AnalysisError(f"{len(errors)} of {total} recordings could not be analysed: "
+                        + "; ".join(e for _, e in errors))
 
 
 def cmd_analyse(args) -> int:
-    from logger.reader import Recording
-
-    from .analysis import analyse, format_table
+    from .analysis import format_table
 
     cfg = analysis_config(args)
-    results = [analyse(Recording(p), cfg) for p in args.paths]
+    good, errors = _run_analyses(args, cfg)
     if args.json:
-        out = [r.to_json() for r in results]
-        print(json.dumps(out[0] if len(out) == 1 else out, indent=1, ensure_ascii=False))
-    else:
-        print("\n\n".join(format_table(r) for r in results))
+        out = [r.to_json() for r in good]
+        if out:
+            print(json.dumps(_finite(out[0] if len(args.paths) == 1 else out), indent=1, ensure_ascii=False, allow_nan=False))
+    elif good:
+        print("\n\n".join(format_table(r) for r in good))
+    if args.out and good:
+        from .batch import write_tables
+
+        written = write_tables(good, args.out)
+        print(f"tables: {', '.join(str(p) for p in written)}", file=sys.stderr if args.json else sys.stdout)
+    _raise_errors(errors, len(args.paths))
     return 0
 
 
+def _finite(o):
+    """NaN and infinities as null: the JSON stays valid JSON."""
+    if isinstance(o, float):
+        return o if o == o and o not in (float("inf"), float("-inf")) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
+
+
+def cmd_report(args) -> int:
+    from .report import write_report
+
+    cfg = analysis_config(args)
+    good, errors = _run_analyses(args, cfg, with_route=True)
+    if good:
+        path = write_report(good, args.out, model_params=None if args.no_model else args.model_params,
+                            failed=[f"{p}: {e}" for p, e in errors])
+        print(f"report: {path}")
+    _raise_errors(errors, len(args.paths))
+    return 0
+
+
+def cmd_import(args) -> int:
+    from .importer import import_session
+
+    closing = import_session(args)
+    print(f"imported into {args.out}: {closing.get('samples_per_channel')} samples per channel, "
+          f"{closing.get('valid_fixes')} valid fixes ({closing.get('exit_status')})")
+    return 0

@@ -29,10 +29,9 @@ from logger import format as fmt
 from logger.reader import Recording
 
 from . import AnalysisError
-from .comfort import ComfortZone, n_mvz, running_rms, sperling_wz, wb_weighted
+from .comfort import ComfortZone, band_rms, n_mvz, running_rms, sequence_spectrum, sperling_wz, wb_weighted
 from .spectra import amplitude_spectrum, chain_power_gain, find_peak, welch_psd
 from .speed import speed_track
-from .weighting import weighted_rms_from_psd
 
 log = logging.getLogger(__name__)
 
@@ -116,8 +115,8 @@ class Sequence:
     bending_prominence_db: float | None
     dominant: str | None
     flags: list[str] = field(default_factory=list)
-    rms_band_ms2: float | None = None  # √∫S df over rms_band_hz (chain-corrected when applied)
-    rms_wb_ms2: float | None = None  # Wb-weighted r.m.s. of the whole sequence
+    rms_band_ms2: float | None = None  # r.m.s. in rms_band_hz (ideal band-pass on the sequence's FFT; chain-corrected when applied)
+    rms_wb_ms2: float | None = None  # Wb-weighted r.m.s. of the whole sequence (its FFT × |Wb|)
     bounce_psd: float | None = None  # interpolated peak density, (m/s²)²/Hz
     bending_psd: float | None = None
     bounce_amplitude_ms2: float | None = None  # sine amplitude equivalent to the peak density
@@ -195,6 +194,7 @@ class Analysis:
     zones: list[ComfortZone] = field(default_factory=list)
     quality: dict = field(default_factory=dict)
     speed_trace: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (s since start, km/h)
+    route: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (host ns, lat, lon), reports only
 
     def to_json(self) -> dict:
         df = self.config.df_hz
@@ -374,7 +374,8 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
             flags.insert(0, "speed_unknown")
             vmean = vmin = vmax = None
         else:
-            vmean, vmin, vmax = float(np.mean(v)), float(np.min(v)), float(np.max(v))
+            vmin, vmax = float(np.min(v)), float(np.max(v))
+            vmean = min(max(float(np.mean(v)), vmin), vmax)  # (rounding of a constant speed)
             if vmax - vmin > cfg.max_speed_range_kmh:
                 flags.append("speed_varying")
             if vmean < cfg.standstill_kmh:
@@ -403,12 +404,11 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
             bounce = find_peak(f, psd, cfg.bounce_band_hz, cfg.bounce_fit_hz)
             bending = find_peak(f, psd, cfg.bending_band_hz, cfg.bending_fit_hz)
             _set_peaks(seq, bounce, bending, cfg.df_hz)
-            band = (f >= cfg.rms_band_hz[0]) & (f <= cfg.rms_band_hz[1])
-            if band.sum() >= 2:
-                seq.rms_band_ms2 = float(weighted_rms_from_psd(f[band], psd[band], None))
             seq.sperling_wz = sperling_wz(f, psd)
         if len(x) >= 2:
-            y, fy = wb_weighted(x64, fs, power_correction=correction)
+            spec = sequence_spectrum(x64, fs)
+            seq.rms_band_ms2 = band_rms(*spec, len(x), cfg.rms_band_hz, correction)
+            y, fy = wb_weighted(x64, fs, power_correction=correction, spectrum=spec)
             seq.rms_wb_ms2 = float(np.sqrt(np.mean(y * y)))
             _, cc = running_rms(y, fy, 5.0, cfg.comfort_step_s)
             if len(cc):
@@ -436,6 +436,24 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
     return Analysis(str(recording.path), channel, rate, cfg, freqs if freqs is not None else np.zeros(0), sequences, bins,
                     mapping.offset_ns / 1e9 if mapping else None, mapping.spread_s if mapping else None, notes,
                     session=session, chain=chain, zones=zones, quality=quality, speed_trace=trace)
+
+
+def route_positions(recording: Recording, max_points: int = 5000):
+    """(host time ns, lat, lon) of the recorded position fixes (``/gps/fix``), thinned to at
+    most ``max_points``; None without any. One more pass over the parts: for reports only."""
+    from logger.reader import read_messages
+
+    t, lat, lon = [], [], []
+    for p in recording.parts:
+        for _, msg in read_messages(p.path, topics={fmt.TOPIC_FIX}):
+            m = fmt.LocationFix.FromString(msg.data)
+            t.append(msg.log_time)
+            lat.append(m.latitude)
+            lon.append(m.longitude)
+    if not t:
+        return None
+    step = max(1, len(t) // max_points)
+    return np.asarray(t[::step], dtype=np.int64), np.asarray(lat[::step]), np.asarray(lon[::step])
 
 
 def _set_peaks(obj, bounce, bending, df_hz: float) -> None:

@@ -88,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # `carbody analyse ... | head`: the reader went away
+        return 0
     except (GpsError, LoggerError, ProcessingError, OSError, ValueError) as exc:
         if debug:
             raise
@@ -97,8 +99,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("carbody: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:
-        return 0
     except Exception as exc:  # never a traceback in the field
         if debug:
             raise

@@ -1,0 +1,163 @@
+"""Benchmark of `carbody analyse` end to end (prints figures; not a test).
+
+A 3-hour recording at 2 kS/s and one at 25 kS/s (synthetic: two resonances' worth of sines
+plus white noise, speed steps 30…140 km/h from 1-Hz GPS velocity records) are written once
+straight through ``logger.recorder.PartWriter`` in 10-minute parts and cached under
+benchmarks/out/ (git-ignored). Each case runs in its own process, so that its peak memory
+(``ru_maxrss`` of that process, from ``os.wait4``) is its own:
+
+- ``carbody``: ``Recording(path)`` + ``processing.analysis.analyse`` (streaming, one core);
+- ``baseline`` (benchmarks/baseline_analysis.py): the obvious way — decode every message,
+  concatenate the whole channel, ``scipy.signal.welch`` per 20-s sequence, r.m.s., speed by
+  ``np.interp``, the bending peak. It computes less than carbody (no band/Wb r.m.s., comfort,
+  bins): the comparison favours it.
+
+Goals (issue 6): ≥ 1000× real time at 2 kS/s on one core; peak memory < 500 MB at either rate.
+Usage: python benchmarks/bench_analysis.py [--hours 3] [--rates 2000,25000] [--no-baseline-above HZ]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "out"
+T0_NS = 1_718_346_600_000_000_000  # 2024-06-14T06:30:00Z
+SPEEDS_KMH = (30, 40, 50, 60, 80, 100, 110, 120, 140, 120, 100, 60)  # 15-minute steps
+
+
+def speed_at(t_s: float) -> float:
+    return SPEEDS_KMH[int(t_s // 900) % len(SPEEDS_KMH)] / 3.6
+
+
+def generate(path: Path, hours: float, rate: float) -> None:
+    """Write the synthetic session (about 11 MB per minute at 25 kS/s, zstd barely shrinks noise)."""
+    sys.path.insert(0, str(ROOT))
+    from logger import format as fmt
+    from logger.config import load_config
+    from logger.recorder import PartWriter
+
+    tmp = path.with_name(path.name + ".partial")
+    if tmp.exists():
+        import shutil
+
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    cfg, raw = load_config(None)
+    ch = "carbody_mid_z"
+    rng = np.random.default_rng(7)
+    block = int(rate * 0.1)
+    part_blocks = int(600 / 0.1)
+    n_blocks = int(hours * 3600 / 0.1)
+    topics = [fmt.accel_topic(ch), fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT]
+    header = {
+        fmt.META_SESSION: {"session_id": f"bench-{rate:g}", "sample_rate_hz": repr(float(rate)), "channels": ch,
+                           "label": f"benchmark {hours:g} h at {rate:g} S/s", "config_json": json.dumps(cfg.to_dict())},
+        fmt.META_CHANNEL_PREFIX + ch: {"coupling": "AC", "sensor_model": "Brüel & Kjær 4514", "topic": fmt.accel_topic(ch)},
+        fmt.META_GPS: {"present": "true"},
+    }
+    writer = None
+    for k in range(n_blocks):
+        if k % part_blocks == 0:
+            if writer is not None:
+                writer.close({"exit_status": "continued"})
+            writer = PartWriter(tmp / fmt.PART_PATTERN.format(index=k // part_blocks), topics, header, raw)
+        i0 = k * block
+        t = (i0 + np.arange(block)) / rate
+        v = speed_at(t[0])
+        x = (0.05 * v / 30 * np.sin(2 * np.pi * 1.75 * t) + 0.03 * (v / 30) ** 2 * np.sin(2 * np.pi * 8.45 * t)
+             + 0.02 * rng.standard_normal(block)).astype(np.float32)
+        t_ns = T0_NS + int(round(i0 * 1e9 / rate))
+        writer.write(fmt.accel_topic(ch), t_ns, t_ns, fmt.encode_accel_block(
+            first_sample_time_ns=t_ns, first_sample_index=i0, sample_rate_hz=rate, samples=x, speed_valid=True,
+            speed_mps=v, speed_age_s=0.0))
+        if k % 10 == 0:  # one GPS epoch per second
+            recv = t_ns + 100_000_000
+            vel = fmt.GpsVelocity(gps_time_ns=t_ns, receive_time_ns=recv, epoch_receive_time_ns=recv, valid=True,
+                                  speed_known=True, speed_mps=v, source="RMC", quality=1, satellites=9, hdop=0.9)
+            writer.write(fmt.TOPIC_VELOCITY, recv, t_ns, vel.SerializeToString())
+        if k % 50 == 0:
+            writer.flush()
+    writer.close({"exit_status": "success", "first_sample_time_ns": str(T0_NS)})
+    tmp.rename(path)
+
+
+CHILD = r"""
+import json, sys, time
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {bench!r})
+mode, path = sys.argv[1], sys.argv[2]
+t0 = time.perf_counter()
+if mode == "carbody":
+    from logger.reader import Recording
+    from processing.analysis import analyse
+    a = analyse(Recording(path))
+    rows = [(s.rms_ms2, s.speed_kmh, s.bending_hz) for s in a.sequences if s.duration_s >= 20]
+else:
+    from baseline_analysis import baseline
+    rows = baseline(path, {rate!r})
+t = time.perf_counter() - t0
+print(json.dumps({{"seconds": t, "sequences": len(rows), "rms": [r[0] for r in rows]}}))
+"""
+
+
+def run_case_rusage(mode: str, path: Path, rate: float) -> dict:
+    """Run one case in a child process; its own wall time and peak RSS."""
+    code = CHILD.format(root=str(ROOT), bench=str(ROOT / "benchmarks"), rate=rate)
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: exec python with stdout into the pipe
+        os.close(r)
+        os.dup2(w, 1)
+        os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        os.execv(sys.executable, [sys.executable, "-c", code, mode, str(path)])
+    os.close(w)
+    with os.fdopen(r) as f:
+        out = f.read()
+    _, status, ru = os.wait4(pid, 0)
+    if status != 0:
+        raise SystemExit(f"{mode} on {path} failed (status {status})")
+    res = json.loads(out.strip().splitlines()[-1])
+    res["peak_mb"] = ru.ru_maxrss / 1024.0  # Linux: kilobytes
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, default=3.0)
+    ap.add_argument("--rates", default="2000,25000")
+    ap.add_argument("--no-baseline-above", type=float, default=1e9, metavar="HZ",
+                    help="skip the baseline above this rate (it holds the whole channel in memory)")
+    args = ap.parse_args()
+    print(f"bench_analysis: {args.hours:g}-hour recordings; nproc = {os.cpu_count()}; one core per case")
+    for rate in [float(v) for v in args.rates.split(",")]:
+        path = OUT / f"analysis-{args.hours:g}h-{rate:g}Sps"
+        if not path.exists():
+            t = time.perf_counter()
+            generate(path, args.hours, rate)
+            print(f"  generated {path.name} in {time.perf_counter() - t:.0f} s")
+        size = sum(p.stat().st_size for p in path.iterdir()) / 1e6
+        duration = args.hours * 3600
+        c = run_case_rusage("carbody", path, rate)
+        line = (f"  {rate:>6g} S/s ({size:.0f} MB): carbody {c['seconds']:.1f} s = {duration / c['seconds']:.0f}× real time, "
+                f"peak {c['peak_mb']:.0f} MB, {c['sequences']} sequences")
+        if rate <= args.no_baseline_above:
+            b = run_case_rusage("baseline", path, rate)
+            same = len(b["rms"]) == len(c["rms"]) and np.allclose(b["rms"], c["rms"], rtol=1e-6)
+            line += (f" | baseline {b['seconds']:.1f} s = {duration / b['seconds']:.0f}× real time, peak {b['peak_mb']:.0f} MB"
+                     f" | carbody is {b['seconds'] / c['seconds']:.1f}× faster, {b['peak_mb'] / c['peak_mb']:.1f}× less memory"
+                     f"; same sequence r.m.s.: {'yes' if same else 'NO'}")
+        print(line, flush=True)
+    print("goals: >= 1000x real time at 2 kS/s on one core; peak memory < 500 MB at either rate")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""Figures of the analysis report (matplotlib, Agg backend; only here and in report.py).
+
+Every function takes plain data (analyses, the model overlay) and returns PNG bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 100
+COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _label(a) -> str:
+    return a.session.get("label") or a.session.get("session_id") or a.path
+
+
+def speed_vs_time(analyses) -> bytes:
+    fig, ax = plt.subplots(figsize=(11, 3.2))
+    for i, a in enumerate(analyses):
+        c = COLOURS[i % len(COLOURS)]
+        if a.speed_trace is not None:
+            t, v = a.speed_trace
+            ax.plot(t / 60, v, color=c, lw=1, label=_label(a))
+        for s in a.sequences:
+            if s.flags:
+                ax.axvspan((s.start_time_ns - a.sequences[0].start_time_ns) / 60e9,
+                           (s.start_time_ns - a.sequences[0].start_time_ns) / 60e9 + s.duration_s / 60, color="0.85", lw=0)
+    ax.set_xlabel("time since the start of the recording (min)")
+    ax.set_ylabel("GPS speed (km/h)")
+    ax.set_title("The run: speed against time (grey: flagged sequences)")
+    ax.grid(alpha=0.3)
+    if any(a.speed_trace is not None for a in analyses):
+        ax.legend(fontsize=8, loc="upper right")
+    else:
+        ax.text(0.5, 0.5, "no GPS speed in the recording", transform=ax.transAxes, ha="center")
+    return _png(fig)
+
+
+def route_map(analyses) -> bytes | None:
+    """The run on a map (longitude/latitude, equal distances; no tiles: the report stays
+    offline), every sequence a dot at its middle, coloured by its r.m.s."""
+    routes = [(a, a.route) for a in analyses if a.route is not None]
+    if not routes:
+        return None
+    fig, ax = plt.subplots(figsize=(11, 5))
+    sc = None
+    vmax = max([s.rms_ms2 for a, _ in routes for s in a.sequences] + [1e-9])
+    for i, (a, (t, lat, lon)) in enumerate(routes):
+        ax.plot(lon, lat, "-", color="0.6", lw=1)
+        ax.plot(lon[:1], lat[:1], "o", color=COLOURS[i % len(COLOURS)], label=f"{_label(a)}: start")
+        mids = np.array([s.start_time_ns + s.duration_s * 5e8 for s in a.sequences])
+        inside = (mids >= t[0]) & (mids <= t[-1])
+        if inside.any():
+            la = np.interp(mids[inside], t, lat)
+            lo = np.interp(mids[inside], t, lon)
+            sc = ax.scatter(lo, la, c=np.array([s.rms_ms2 for s in a.sequences])[inside], s=14, cmap="viridis",
+                            vmin=0, vmax=vmax, zorder=3)
+    # equal distances east and north; the limits grow instead of the axes shrinking
+    ax.set_aspect(1.0 / max(np.cos(np.radians(np.mean(routes[0][1][1]))), 0.1), adjustable="datalim")
+    ax.set_xlabel("longitude (°)")
+    ax.set_ylabel("latitude (°)")
+    ax.set_title("The run on a map: sequences coloured by r.m.s.")
+    if sc is not None:
+        fig.colorbar(sc, ax=ax, label="r.m.s. (m/s²)", shrink=0.8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    return _png(fig)
+
+
+def rms_vs_speed(analyses, model) -> bytes:
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for i, a in enumerate(analyses):
+        c = COLOURS[i % len(COLOURS)]
+        ok = [s for s in a.sequences if s.speed_kmh is not None and not s.flags]
+        fl = [s for s in a.sequences if s.speed_kmh is not None and s.flags]
+        ax.plot([s.speed_kmh for s in ok], [s.rms_ms2 for s in ok], "o", ms=3.5, color=c, label=f"{_label(a)} (sequences)")
+        if fl:
+            ax.plot([s.speed_kmh for s in fl], [s.rms_ms2 for s in fl], "x", ms=3.5, color=c, alpha=0.4, label="flagged")
+    if model is not None:
+        v = model["rms_speed_kmh"]
+        ax.fill_between(v, model["rms_low"], model["rms_high"], color="k", alpha=0.12,
+                        label=f"model {model['params']} ({model['band_hz'][0]:g}–{model['band_hz'][1]:g} Hz), ORE B176 low–high")
+        ax.plot(v, model["rms_low"], "k-", lw=0.8)
+        ax.plot(v, model["rms_high"], "k--", lw=0.8)
+    ax.set_xlabel("speed (km/h)")
+    ax.set_ylabel("r.m.s. of vertical acceleration (m/s²)")
+    ax.set_title("r.m.s. of every sequence against speed, per session / route direction")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def spectra_per_bin(freqs, bins, model, df_hz: float) -> bytes:
+    n = max(len(bins), 1)
+    cols = min(3, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False, sharex=True)
+    for k, b in enumerate(bins):
+        ax = axes[k // cols][k % cols]
+        ax.semilogy(freqs, b.psd, color="C0", lw=1, label=f"measured ({b.sequences} seq.)")
+        if model is not None and b.speed_kmh > 0:
+            lo, hi = model["psd_by_bin"].get(round(b.speed_kmh, 3), (None, None))
+            if lo is not None:
+                ax.fill_between(model["psd_f"], lo, hi, color="C1", alpha=0.3, label="model, low–high track")
+        if model is not None:
+            for name, f0 in model["eigen_hz"].items():
+                if f0 <= freqs[-1]:
+                    ax.axvline(f0, color="0.4", lw=0.6, ls=":")
+        for f0, c in ((b.bounce_hz, "C2"), (b.bending_hz, "C3")):
+            if f0 is not None:
+                ax.axvline(f0, color=c, lw=0.8)
+        ax.set_title(f"{b.speed_min_kmh:g}–{b.speed_max_kmh:g} km/h: bounce "
+                     f"{'-' if b.bounce_hz is None else f'{b.bounce_hz:.2f}'}, bending "
+                     f"{'-' if b.bending_hz is None else f'{b.bending_hz:.2f}'} Hz", fontsize=8)
+        ax.set_xlim(0, min(20.0, freqs[-1]))
+        pos = b.psd[(freqs > 0.3) & (freqs < 20)]
+        if len(pos) and np.max(pos) > 0:
+            ax.set_ylim(max(np.min(pos[pos > 0]) / 3, np.max(pos) * 1e-5), np.max(pos) * 5)
+        ax.grid(alpha=0.3)
+        if k == 0:
+            ax.legend(fontsize=6)
+    for k in range(len(bins), rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    if not bins:
+        axes[0][0].text(0.5, 0.5, "no speed bin (no sequence with a known speed and no flag)", ha="center",
+                        transform=axes[0][0].transAxes)
+    for ax in axes[-1]:
+        ax.set_xlabel("frequency (Hz)")
+    for row in axes:
+        row[0].set_ylabel("PSD ((m/s²)²/Hz)")
+    fig.suptitle(f"Mean PSD per speed bin (Welch, Hann, Δf {df_hz:g} Hz); dotted: model eigenfrequencies", fontsize=10)
+    return _png(fig)
+
+
+def peak_vs_speed(analyses, bins, model) -> bytes:
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for i, a in enumerate(analyses):
+        ok = [s for s in a.sequences if s.speed_kmh is not None and not s.flags]
+        a1.plot([s.speed_kmh for s in ok if s.bounce_hz], [s.bounce_hz for s in ok if s.bounce_hz], ".", color="0.6", ms=3)
+        a2.plot([s.speed_kmh for s in ok if s.bending_hz], [s.bending_hz for s in ok if s.bending_hz], ".", color="0.6", ms=3)
+    for ax, key, title in ((a1, "bounce", "bounce peak"), (a2, "bending", "bending peak")):
+        pts = [(b.speed_mean_kmh, getattr(b, f"{key}_hz"), getattr(b, f"{key}_hz_spread") or 0) for b in bins if getattr(b, f"{key}_hz")]
+        if pts:
+            v, f, e = zip(*pts)
+            ax.errorbar(v, f, yerr=e, fmt="o", color="C0", capsize=3, label="bin mean PSD (± spread of sequences)")
+        if model is not None:
+            f0 = model["eigen_hz"].get(f"carbody {key}")
+            if f0:
+                ax.axhline(f0, color="k", lw=0.8, ls="--", label=f"model eigenfrequency {f0:.2f} Hz")
+            if model.get(f"{key}_peak_by_speed"):
+                sv, sf = zip(*model[f"{key}_peak_by_speed"])
+                ax.plot(sv, sf, "-", color="C1", lw=1, label="model PSD maximum")
+        ax.set_xlabel("speed (km/h)")
+        ax.set_ylabel("frequency (Hz)")
+        ax.set_title(f"{title} against speed (grey: sequences)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def comfort_vs_speed(analyses) -> bytes:
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    a2b = a2.twinx()
+    for i, a in enumerate(analyses):
+        c = COLOURS[i % len(COLOURS)]
+        ok = [s for s in a.sequences if s.speed_kmh is not None and s.cc_z_max is not None]
+        a1.plot([s.speed_kmh for s in ok], [s.rms_wb_ms2 for s in ok], "o", ms=3, color=c, label=f"{_label(a)}: Wb r.m.s. (20 s)")
+        a1.plot([s.speed_kmh for s in ok], [s.cc_z_max for s in ok], "^", ms=3, color=c, alpha=0.5, label="max C_Cz (5 s)")
+        zs = [z for z in a.zones if z.speed_kmh is not None]
+        a2.plot([z.speed_kmh for z in zs], [z.n_mvz for z in zs], "s", color=c, label=f"{_label(a)}: N_MVZ per 5-min zone")
+        wz = [s for s in ok if s.sperling_wz is not None]
+        a2b.plot([s.speed_kmh for s in wz], [s.sperling_wz for s in wz], ".", color="C3", ms=3, alpha=0.6)
+    a2b.set_ylabel("Sperling Wz (dots)", color="C3")
+    a1.set_xlabel("speed (km/h)")
+    a1.set_ylabel("Wb-weighted acceleration (m/s²)")
+    a1.set_title("EN 12299 vertical: Wb r.m.s., continuous comfort C_Cz")
+    a2.set_xlabel("mean speed of the zone (km/h)")
+    a2.set_ylabel("N_MVZ = 6·a_ZP95")
+    a2.set_title("mean comfort (vertical part) and Sperling Wz")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    return _png(fig)

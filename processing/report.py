@@ -1,0 +1,180 @@
+"""``carbody report``: one self-contained HTML page (figures embedded as base64 PNG, no
+external resource: it opens offline in any browser) plus every figure as a PNG file.
+
+Contents: the run on a map (positions, sequences coloured by r.m.s.; no map tiles, so that
+the page stays offline) and as speed against time, r.m.s. against speed per session (route direction)
+with the model's r.m.s. band, mean spectra per speed bin with the model's PSD band (ORE B176
+low–high level track) and eigenfrequencies, peak frequency against speed, comfort against
+speed, a table per bin, data quality (GPS coverage, gaps, flagged sequences), and the
+measurement chain with whether its correction was applied.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from . import AnalysisError
+from .analysis import Analysis, speed_bins
+
+log = logging.getLogger(__name__)
+
+
+def model_overlay(params: str, freqs: np.ndarray, bin_speeds_kmh, band_hz, speed_range_kmh) -> dict:
+    """The vehicle model's predictions for the overlays: PSD at every bin's speed (low and high
+    ORE B176 track), r.m.s. against speed over ``band_hz``, eigenfrequencies, PSD maxima."""
+    from .model.matrices import VehicleModel
+    from .model.params import load_params
+    from .model.response import acceleration_psd, modes, response_peak_hz, rms_vs_speed
+
+    model = VehicleModel(load_params(params))
+    eig = {}
+    for m in modes(model, fmax_hz=30.0):
+        eig.setdefault(m.name.rstrip(" 0123456789"), float(m.frequency_hz))
+    f = np.linspace(0.2, max(float(freqs[-1]) if len(freqs) else 20.0, 1.0), 600)
+    speeds = [v for v in bin_speeds_kmh if v > 0]
+    psd_by_bin = {}
+    if speeds:
+        lo = acceleration_psd(model, f, np.array(speeds) / 3.6, (0.0,), track="ORE_B176_low")[:, 0, :]
+        hi = acceleration_psd(model, f, np.array(speeds) / 3.6, (0.0,), track="ORE_B176_high")[:, 0, :]
+        psd_by_bin = {round(v, 3): (lo[i], hi[i]) for i, v in enumerate(speeds)}
+    vmin, vmax = speed_range_kmh
+    v = np.linspace(max(vmin, 10.0), max(vmax, vmin + 20.0), 30)
+    rl = rms_vs_speed(model, v / 3.6, (0.0,), track="ORE_B176_low", band_hz=band_hz, n_f=800)
+    rh = rms_vs_speed(model, v / 3.6, (0.0,), track="ORE_B176_high", band_hz=band_hz, n_f=800)
+    pv = np.linspace(max(vmin, 20.0), max(vmax, vmin + 20.0), 12)
+    return {
+        "params": model.params.name, "eigen_hz": eig, "psd_f": f, "psd_by_bin": psd_by_bin,
+        "rms_speed_kmh": v, "rms_low": rl.rms[:, 0], "rms_high": rh.rms[:, 0], "band_hz": band_hz,
+        "bounce_peak_by_speed": [(x, response_peak_hz(model, (0.8, 2.5), x / 3.6, 0.0, df_hz=0.01)) for x in pv],
+        "bending_peak_by_speed": [(x, response_peak_hz(model, (6.0, 12.0), x / 3.6, 0.0, df_hz=0.01)) for x in pv],
+    }
+
+
+def pooled_bins(analyses: list[Analysis]):
+    """Bins over the sequences of all sessions (same frequency grid), else the first's."""
+    a0 = analyses[0]
+    same = all(len(a.frequencies_hz) == len(a0.frequencies_hz) and np.allclose(a.frequencies_hz, a0.frequencies_hz)
+               for a in analyses)
+    if len(analyses) == 1 or not same or len(a0.frequencies_hz) == 0:
+        return a0.frequencies_hz, a0.bins
+    seqs = [s for a in analyses for s in a.sequences]
+    return a0.frequencies_hz, speed_bins(seqs, a0.frequencies_hz, a0.config)
+
+
+def _fmt(v, spec=".3f") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    return format(v, spec) if isinstance(v, (int, float)) else html.escape(str(v))
+
+
+def _table(header, rows) -> str:
+    h = "".join(f"<th>{html.escape(c)}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def write_report(analyses: list[Analysis], out_dir: str | Path, *, model_params: str | None = "series_21_76",
+                 failed: list[str] | None = None) -> Path:
+    """Write out_dir/report.html and out_dir/fig-*.png; returns the HTML's path."""
+    from . import plots
+
+    if not analyses:
+        raise AnalysisError("nothing to report: no recording could be analysed")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    freqs, bins = pooled_bins(analyses)
+    cfg = analyses[0].config
+    model = None
+    model_note = "no model overlay (--no-model)"
+    if model_params:
+        speeds = [s.speed_kmh for a in analyses for s in a.sequences if s.speed_kmh is not None]
+        rng = (min(speeds), max(speeds)) if speeds else (30.0, 140.0)
+        try:
+            model = model_overlay(model_params, freqs, [b.speed_kmh for b in bins], cfg.rms_band_hz, rng)
+            model_note = (f"model: parameter set {model['params']}, flexible carbody, suspension A, rigid track, mid-carbody; "
+                          "track ORE B176 low to high level (band)")
+        except (AnalysisError, ValueError, OSError) as exc:
+            model_note = f"no model overlay: {exc}"
+            log.warning("%s", model_note)
+    figures = [
+        ("map", "The run on a map", plots.route_map(analyses)),
+        ("run", "Speed against time", plots.speed_vs_time(analyses)),
+        ("rms-vs-speed", "r.m.s. against speed", plots.rms_vs_speed(analyses, model)),
+        ("spectra", "Spectra per speed bin", plots.spectra_per_bin(freqs, bins, model, cfg.df_hz) if len(freqs) else None),
+        ("peaks-vs-speed", "Peak frequency against speed", plots.peak_vs_speed(analyses, bins, model)),
+        ("comfort-vs-speed", "Comfort against speed", plots.comfort_vs_speed(analyses)),
+    ]
+    parts = []
+    for key, title, png in figures:
+        if png is None:
+            why = "no position fix in the recording" if key == "map" else "no spectra (sequences shorter than one PSD segment)"
+            parts.append(f"<h2>{html.escape(title)}</h2><p>{why}</p>")
+            continue
+        (out / f"fig-{key}.png").write_bytes(png)
+        b64 = base64.b64encode(png).decode("ascii")
+        parts.append(f'<h2>{html.escape(title)}</h2><img alt="{html.escape(title)}" src="data:image/png;base64,{b64}">')
+    bin_rows = [[f"{b.speed_min_kmh:g}–{b.speed_max_kmh:g}", b.sequences, b.excluded, _fmt(b.rms_ms2, ".4f"),
+                 f"{_fmt(b.rms_q1_ms2, '.4f')}–{_fmt(b.rms_q3_ms2, '.4f')}", _fmt(b.rms_wb_ms2, ".4f"), _fmt(b.bounce_hz, ".2f"),
+                 _fmt(b.bounce_hz_spread, ".2f"), _fmt(b.bending_hz, ".2f"), _fmt(b.bending_hz_spread, ".2f"),
+                 _fmt(b.bending_damping, ".3f"), _fmt(b.dominant), _fmt(b.sperling_wz, ".2f")] for b in bins]
+    table = _table(["speed km/h", "seq.", "flagged left out", "r.m.s. median m/s²", "q1–q3", "Wb r.m.s.", "bounce Hz", "±",
+                    "bending Hz", "±", "bending ζ", "dominant", "Sperling Wz"], bin_rows)
+    qrows, crows, srows = [], [], []
+    for a in analyses:
+        q = a.quality
+        name = html.escape(a.session.get("label") or a.session.get("session_id") or a.path)
+        qrows.append([name, _fmt(q.get("duration_s", 0) / 60, ".1f"), q.get("sequences"), q.get("flagged_sequences"),
+                      html.escape(", ".join(f"{k} {v}" for k, v in q.get("flag_counts", {}).items() if v) or "none"),
+                      _fmt(100 * q.get("gps_speed_coverage", 0), ".1f") + " %", q.get("gps_fixes_with_speed"),
+                      _fmt(q.get("gps_longest_fix_gap_s"), ".1f"), q.get("gaps"), q.get("lost_samples"), q.get("overflows"),
+                      f"{q.get('recovered_parts')} of {q.get('parts')}"])
+        c = a.chain
+        if c is not None:
+            crows.append([name, html.escape(a.channel), _fmt(c.sensor_model or "not recorded"), _fmt(c.coupling or "not recorded"),
+                          _fmt(c.ac_coupling_hz, "g") + f" ({html.escape(c.ac_coupling_source)})",
+                          _fmt(c.sensor_highpass_hz, "g") + f" ({html.escape(c.sensor_highpass_source)})",
+                          "<b>applied</b>" if c.applied else "not applied", html.escape(c.note)])
+        srows.append([name, html.escape(a.path), html.escape(a.session.get("route", "")), html.escape(a.session.get("vehicle", "")),
+                      _fmt(a.sample_rate_hz, "g"), html.escape(a.channel), html.escape("; ".join(a.notes) or "–")])
+    applied = [a.chain.applied for a in analyses if a.chain]
+    chain_line = ("Measurement-chain correction <b>applied</b>" if all(applied) else
+                  "Measurement-chain correction <b>not applied</b>" if not any(applied) else
+                  "Measurement-chain correction applied to some sessions only")
+    fails = "".join(f"<li>{html.escape(f)}</li>" for f in failed or [])
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>carbody report</title>
+<style>body{{font-family:sans-serif;max-width:1250px;margin:1em auto;padding:0 1em;color:#222}}
+img{{max-width:100%;display:block;margin:0.5em 0 1.5em}} table{{border-collapse:collapse;font-size:0.85em;margin-bottom:1.5em}}
+td,th{{border:1px solid #bbb;padding:2px 6px;text-align:right}} th{{background:#eee}} .note{{color:#555;font-size:0.9em}}</style>
+</head><body>
+<h1>carbody analysis report</h1>
+<p>{len(analyses)} session(s); sequences of {cfg.sequence_s:g} s, Welch PSD Hann Δf {cfg.df_hz:g} Hz, bounce band
+{cfg.bounce_band_hz[0]:g}–{cfg.bounce_band_hz[1]:g} Hz, bending band {cfg.bending_band_hz[0]:g}–{cfg.bending_band_hz[1]:g} Hz;
+flagged sequences {'included in' if cfg.include_flagged else 'left out of'} the bins. {chain_line}.</p>
+<p class="note">{html.escape(model_note)}</p>
+{f'<p><b>Not analysed:</b></p><ul>{fails}</ul>' if fails else ''}
+{_table(["session", "path", "route", "vehicle", "S/s", "channel", "notes"], srows)}
+{''.join(parts)}
+<h2>Per speed bin</h2>{table}
+<h2>Data quality</h2>
+{_table(["session", "minutes", "sequences", "flagged", "flags", "GPS speed coverage", "fixes with speed", "longest fix gap s",
+         "gaps", "lost samples", "overflows", "recovered parts"], qrows)}
+<h2>Measurement chain</h2>
+{_table(["session", "channel", "sensor", "coupling", "AC corner Hz (source)", "sensor corner Hz (source)", "correction", "note"], crows)}
+<p class="note">Generated by carbody; fields are described in docs/analysis.md.</p>
+<script>/* self-check for headless tests: every figure embedded and decoded */
+window.addEventListener("load", function () {{
+  var im = Array.prototype.slice.call(document.images);
+  var bad = im.filter(function (i) {{ return !i.complete || i.naturalWidth === 0 || i.src.indexOf("data:image/png;base64,") !== 0; }});
+  document.body.setAttribute("data-images", bad.length ? "missing " + bad.length : "ok " + im.length);
+}});</script>
+</body></html>
+"""
+    path = out / "report.html"
+    path.write_text(page, encoding="utf-8")
+    return path
