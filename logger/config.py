@@ -48,6 +48,11 @@ class ChannelConfig:
     iepe_current_a: float = 0.002
     coupling: str = "AC"
     range_ms2: float = 490.0  # ±5 V at 10 mV/(m/s²) is ±500 m/s²; keep inside the 9233's range
+    # Low-frequency corners of the chain, recorded with the channel for the analysis's optional
+    # correction. Both unconfirmed: the NI 9233's AC coupling is about 0.5 Hz (take it from its
+    # spec sheet); 0.484 Hz is a first-order high-pass giving the B&K 4514's −10 % at 1 Hz.
+    ac_coupling_hz: float = 0.5
+    sensor_highpass_hz: float = 0.484
 
 
 @dataclass(frozen=True)
@@ -203,6 +208,9 @@ def validate(cfg: RecordingConfig) -> None:
             raise ConfigError(f"channels[{i}].iepe_current_a: {ch.iepe_current_a} A is not an IEPE current")
         if not ch.range_ms2 > 0:
             raise ConfigError(f"channels[{i}].range_ms2: must be > 0, got {ch.range_ms2}")
+        for corner in ("ac_coupling_hz", "sensor_highpass_hz"):
+            if not 0 <= getattr(ch, corner) < 10:
+                raise ConfigError(f"channels[{i}].{corner}: {getattr(ch, corner)} Hz is not a low-frequency corner (0 = none)")
     if not cfg.daq.sample_rate_hz > 0:
         raise ConfigError(f"daq.sample_rate_hz: must be > 0, got {cfg.daq.sample_rate_hz}")
     if not 0 < cfg.daq.block_seconds <= 1.0:

@@ -60,6 +60,8 @@ class ChannelDescriptor:
     daq_serial: str = ""
     coupling: str = ""
     iepe_current_a: float = 0.0
+    ac_coupling_hz: float = 0.0  # low-frequency corners of the chain (0 = none / not known)
+    sensor_highpass_hz: float = 0.0
     requested_rate_hz: float = 0.0
     actual_rate_hz: float = 0.0
     location: str = "carbody middle, floor"

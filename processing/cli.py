@@ -37,16 +37,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="carbody", description="On-train logger and spectral analyser of vertical carbody acceleration.")
     parser.add_argument("--debug", action="store_true", help="verbose logging; show tracebacks of internal errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    from gps import cli as gps_cli
     from logger import cli as logger_cli
+    from logger import daq_cli
+
+    from . import analyse_cli, replay
+    from .model import cli as model_cli
 
     logger_cli.register(sub, waveform_factory=model_waveform_factory)
-    import importlib
-
-    for name in ("logger.daq_cli", "gps.cli", "processing.analyse_cli", "processing.model.cli", "processing.replay"):  # INTEGRATION-TODO: plain imports
-        try:
-            importlib.import_module(name).register(sub)
-        except ModuleNotFoundError:
-            pass
+    daq_cli.register(sub)
+    gps_cli.register(sub)
+    analyse_cli.register(sub)
+    model_cli.register(sub)
+    replay.register(sub)
     register(sub)
     return parser
 

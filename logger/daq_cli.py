@@ -1,0 +1,138 @@
+"""``carbody sim-daq`` (a fake NI gRPC Device Server) and ``carbody devices`` (what is plugged in).
+
+``devices`` exits 0 when the NI-DAQmx query worked (local driver or ``--daq grpc://HOST:PORT``)
+and 2 when NI-DAQmx could not be reached (no driver installed, server unreachable): one line on
+stderr says why, and the serial ports are listed either way.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+from . import ConfigError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sim-daq", help="run a fake NI-DAQmx gRPC Device Server (cDAQ-9171 + NI 9233) on 127.0.0.1",
+        description="A fake NI gRPC Device Server emulating a cDAQ-9171 with an NI 9233 at cDAQ1Mod1, "
+                    "for `carbody record --daq grpc://127.0.0.1:PORT`. Prints its address; runs until "
+                    "Ctrl-C or SIGTERM.")
+    p.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (default: any free port)")
+    p.add_argument("--rate-drift-ppm", type=float, default=0.0, metavar="PPM",
+                   help="sample clock error against the host clock (default 0)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the deterministic waveform (default 1)")
+    p.add_argument("--stall", action="append", default=[], metavar="INDEX:SECONDS",
+                   help="withhold events for SECONDS from sample INDEX (forces a buffer overwrite)")
+    p.add_argument("--unplug", action="append", default=[], metavar="INDEX:SECONDS",
+                   help="the device disappears for SECONDS at sample INDEX")
+    p.add_argument("--error", action="append", default=[], metavar="INDEX",
+                   help="the read reaching sample INDEX fails with DAQmx error -200361")
+    p.set_defaults(func=cmd_sim_daq)
+
+    p = subparsers.add_parser(
+        "devices", help="list NI-DAQmx devices and modules, and serial ports",
+        description="NI devices (product type, serial number, ai channels) through the local NI-DAQmx "
+                    "driver or an NI gRPC Device Server, and the serial ports (GPS). Exit 2 if NI-DAQmx "
+                    "cannot be reached (the serial ports are still listed).")
+    p.add_argument("--daq", default="", metavar="grpc://HOST:PORT",
+                   help="NI gRPC Device Server (default: the local driver)")
+    p.set_defaults(func=cmd_devices)
+
+
+def _index_seconds(text: str, flag: str) -> tuple[int, float]:
+    idx, sep, sec = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        i, s = int(idx), float(sec)
+        if i < 0 or not s > 0:
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"sim-daq {flag} {text!r}: expected INDEX:SECONDS (INDEX ≥ 0, SECONDS > 0)") from None
+    return i, s
+
+
+def cmd_sim_daq(args) -> int:
+    from .sim_daq import DriverError, FakeDaqServer, Stall, Unplug
+
+    if not 0 <= args.port < 65536:
+        raise ConfigError(f"sim-daq --port {args.port}: not a TCP port")
+    faults = [Stall(*_index_seconds(s, "--stall")) for s in args.stall]
+    faults += [Unplug(*_index_seconds(s, "--unplug")) for s in args.unplug]
+    for e in args.error:
+        if not e.isdigit():
+            raise ConfigError(f"sim-daq --error {e!r}: expected a sample index")
+        faults.append(DriverError(int(e)))
+    server = FakeDaqServer(args.port, faults=faults, rate_drift_ppm=args.rate_drift_ppm, seed=args.seed)
+    try:
+        server.start()
+    except (OSError, RuntimeError) as exc:
+        raise ConfigError(f"sim-daq: cannot listen on 127.0.0.1:{args.port} ({exc})") from None
+    done = threading.Event()
+
+    def on_signal(signum, frame):
+        done.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"grpc://{server.address}", flush=True)
+    print(f"fake NI gRPC Device Server (cDAQ-9171, NI 9233 at cDAQ1Mod1) on {server.address}; "
+          "Ctrl-C to stop", file=sys.stderr, flush=True)
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        server.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
+
+
+def _serial_ports() -> list[str] | None:
+    """Serial ports via gps.serial_source.list_ports() (the one module importing pyserial)."""
+    try:
+        from gps import serial_source
+    except ImportError:
+        return None
+    lister = getattr(serial_source, "list_ports", None)
+    if lister is None:
+        return None
+    out = []
+    for p in lister():
+        if isinstance(p, str):
+            out.append(p)
+        elif isinstance(p, dict):
+            out.append("  ".join(str(v) for v in p.values() if v))
+        else:
+            out.append("  ".join(str(x) for x in (getattr(p, "device", p), getattr(p, "description", ""),
+                                                   getattr(p, "hwid", "")) if x))
+    return out
+
+
+def cmd_devices(args) -> int:
+    from .nidaq import DaqUnavailable, describe_devices, parse_address
+
+    parse_address(args.daq)  # bad address: ConfigError (exit 2 via the dispatcher)
+    status = 0
+    try:
+        devices = describe_devices(args.daq)
+    except DaqUnavailable as exc:
+        print(f"carbody devices: {exc}", file=sys.stderr)
+        devices, status = None, 2
+    if devices is not None:
+        print(f"NI-DAQmx devices ({args.daq or 'local driver'}):")
+        if not devices:
+            print("  (none)")
+        for d in devices:
+            chans = d.get("ai_channels") or "-"
+            print(f"  {d['name']:<12} {d['product_type']:<12} serial {d['serial']:<10} ai: {chans}")
+    ports = _serial_ports()
+    if ports is None:
+        print("serial ports: (not available)")
+    else:
+        print("serial ports:" + ("" if ports else " (none)"))
+        for p in ports:
+            print(f"  {p}")
+    return status

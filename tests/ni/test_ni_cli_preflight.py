@@ -1,0 +1,56 @@
+"""`carbody record --daq grpc://…` refuses each configuration error before recording starts."""
+
+from __future__ import annotations
+
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+
+CHANNEL = """
+[[channels]]
+name = "ch{i}"
+physical_channel = "{phys}"
+sensitivity_mv_per_ms2 = {sens}
+"""
+
+
+def _config(rate=2000.0, n=4, sens=10.0, device="cDAQ1Mod1", min_free=200_000_000) -> str:
+    head = f"[daq]\nsample_rate_hz = {rate}\n[recorder]\nmin_free_bytes = {min_free}\n"
+    return head + "".join(CHANNEL.format(i=i, phys=f"{device}/ai{i}", sens=sens) for i in range(n))
+
+
+CASES = {
+    # name: (config text, out is under a regular file, expected part of the one line)
+    "rate-3000": (_config(rate=3000.0), False, "3000 S/s is not an NI 9233 rate"),
+    "five-channels": (_config(n=5), False, "5 channels configured, an NI 9233 has 4"),
+    "sensitivity-0": (_config(sens=0.0), False, "sensitivity_mv_per_ms2: must be > 0"),
+    "sensitivity-negative": (_config(sens=-9.8), False, "sensitivity_mv_per_ms2: must be > 0"),
+    "unknown-device": (_config(device="cDAQ9Mod1"), False, "device 'cDAQ9Mod1' not found"),
+    "unwritable-output": (_config(), True, "cannot create the session folder"),
+    "not-enough-disk": (_config(min_free=10**17), False, "not enough free disk"),
+}
+
+
+def test_each_configuration_error_is_one_line_exit_2_and_nothing_recorded(carbody, env, tmp_path, fake_server):
+    server = fake_server()
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+
+    def run(name):
+        text, under_file, expected = CASES[name]
+        cfg = tmp_path / f"{name}.toml"
+        cfg.write_text(text)
+        out = (blocker if under_file else tmp_path) / f"session-{name}"
+        res = subprocess.run(carbody + ["record", "--daq", "grpc://" + server.address, "--config", str(cfg),
+                                        "--out", str(out), "--duration", "10", "--quiet"],
+                             capture_output=True, text=True, env=env, timeout=60)
+        return name, res, out, expected
+
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(run, CASES))
+    for name, res, out, expected in results:
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2, (name, res.returncode, res.stderr)
+        assert len(lines) == 1 and expected in lines[0], (name, res.stderr)
+        assert "Traceback" not in res.stderr
+        assert not out.exists(), name
+    assert "StartTask" not in server.calls  # no acquisition was ever started
