@@ -27,62 +27,9 @@ import threading
 import time
 from pathlib import Path
 
-from logger.config import ChannelConfig, DaqConfig, RecordingConfig
+from _blocks import PregeneratedBlocks, four_channel_config
+
 from logger.recorder import Recorder
-from logger.sim_daq import default_waveform
-from logger.sources import AccelBlock, ChannelDescriptor
-
-
-class PacedBlocks:
-    """Pre-generated blocks delivered in real time (block k at start + (k+1)·n/fs)."""
-
-    def __init__(self, rate_hz: float, n_channels: int = 4, block_s: float = 0.1):
-        self.rate = rate_hz
-        self.n = int(round(rate_hz * block_s))
-        wave = default_waveform(seed=3)
-        self.bank = [wave(k * self.n, self.n, n_channels, rate_hz) for k in range(int(10 / block_s))]
-        self._channels = tuple(ChannelDescriptor(name=f"ch{i}", physical_channel=f"cDAQ1Mod1/ai{i}",
-                                                 actual_rate_hz=rate_hz, requested_rate_hz=rate_hz)
-                               for i in range(n_channels))
-        self._stop = threading.Event()
-        self._thread = None
-
-    channels = property(lambda self: self._channels)
-    sample_rate_hz = property(lambda self: self.rate)
-
-    def open(self) -> None:
-        pass
-
-    def start(self, sink) -> None:
-        def run():
-            t0 = time.time_ns()
-            mono0 = time.monotonic()
-            k = 0
-            while True:
-                due = mono0 + (k + 1) * self.n / self.rate
-                if self._stop.wait(max(0.0, due - time.monotonic())):
-                    return
-                first = k * self.n
-                sink(AccelBlock(first, t0 + int(first / self.rate * 1e9), time.time_ns(), self.rate,
-                                self.bank[k % len(self.bank)].copy()))
-                k += 1
-
-        self._thread = threading.Thread(target=run, daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-
-
-def _cfg(rate: float) -> RecordingConfig:
-    import dataclasses
-
-    cfg = RecordingConfig(daq=DaqConfig(sample_rate_hz=rate),
-                          channels=tuple(ChannelConfig(name=f"ch{i}", physical_channel=f"cDAQ1Mod1/ai{i}")
-                                         for i in range(4)))
-    return dataclasses.replace(cfg, recorder=dataclasses.replace(cfg.recorder, flush_seconds=0.5))
 
 
 def _record(source, cfg, seconds: float, out: Path) -> tuple[float, float, dict]:
@@ -102,8 +49,8 @@ def bench_grpc(rate: float, seconds: float, out: Path) -> None:
                               stderr=subprocess.DEVNULL, text=True)
     try:
         address = server.stdout.readline().strip()
-        src = NidaqSource(_cfg(rate), address=address)
-        cpu, wall, closing = _record(src, _cfg(rate), seconds, out / "grpc")
+        src = NidaqSource(four_channel_config(rate), address=address)
+        cpu, wall, closing = _record(src, four_channel_config(rate), seconds, out / "grpc")
     finally:
         server.send_signal(signal.SIGTERM)
         server.wait(timeout=10)
@@ -114,7 +61,7 @@ def bench_grpc(rate: float, seconds: float, out: Path) -> None:
 
 
 def bench_blocks(rate: float, seconds: float, out: Path) -> None:
-    cpu, wall, closing = _record(PacedBlocks(rate), _cfg(rate), seconds, out / "blocks")
+    cpu, wall, closing = _record(PregeneratedBlocks(rate, paced=True, seed=3), four_channel_config(rate), seconds, out / "blocks")
     print(f"blocks: {cpu / wall * 100:5.2f} % of one core  ({cpu:.2f} s CPU / {wall:.1f} s wall; "
           f"{closing['samples_per_channel']} samples/ch)")
 

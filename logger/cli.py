@@ -109,7 +109,28 @@ def build_sources(cfg: RecordingConfig, args, waveform_factory: WaveformFactory 
         from gps.serial_source import SerialReceiver
 
         gps = SerialReceiver(cfg.gps.port, cfg.gps.baud, rate_hz=cfg.gps.rate_hz)
-    return accel, gps, {}
+    return accel, gps, {"warnings": preflight_warnings(cfg)}
+
+
+#: Sensitivities outside this range (mV per m/s²) are accepted but questioned: a B&K 4514 is
+#: about 10; 98 would be its value in mV/g entered in the wrong unit.
+PLAUSIBLE_SENSITIVITY_MV_PER_MS2 = (1.0, 50.0)
+
+
+def preflight_warnings(cfg: RecordingConfig) -> list[str]:
+    """What a real run should hear before it starts, without refusing to record. The recorder
+    prints them and records them as WARNING events once the pre-flight checks have passed."""
+    out = []
+    lo, hi = PLAUSIBLE_SENSITIVITY_MV_PER_MS2
+    for ch in cfg.channels:
+        if not lo <= ch.sensitivity_mv_per_ms2 <= hi:
+            out.append(f"channel {ch.name}: sensitivity {ch.sensitivity_mv_per_ms2:g} mV/(m/s²) is unusual for an IEPE "
+                       "accelerometer on a carbody (a B&K 4514 is about 10; is it in mV/g?)")
+    if not cfg.gps.port:
+        out.append("no GPS port configured (gps.port / --gps-port): the samples will have no speed")
+    elif not Path(cfg.gps.port).exists():
+        out.append(f"GPS receiver not found at {cfg.gps.port}: recording starts without speed and picks it up when plugged in")
+    return out
 
 
 def default_session_dir(cfg: RecordingConfig) -> Path:

@@ -163,6 +163,7 @@ class Recorder:
         fsync_interval_s: float = 0.0,
         status: Callable[[Status], None] | None = None,
         status_interval_s: float = 1.0,
+        warnings: tuple[str, ...] | list[str] = (),
     ):
         self.cfg = cfg
         self.session_dir = Path(session_dir)
@@ -175,6 +176,7 @@ class Recorder:
         self.fsync_interval_s = fsync_interval_s
         self.status = status
         self.status_interval_s = status_interval_s
+        self.warnings = tuple(warnings)  # pre-flight doubts: printed and recorded once recording starts
         self.counters = Counters()
         self.session_id = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
         self._part: PartWriter | None = None
@@ -235,6 +237,8 @@ class Recorder:
         self._now_ns = self.clock()
         self._open_part()
         self._event(SourceEvent("START", self._now_ns, f"session {self.session_id}", source="recorder"))
+        for text in self.warnings:
+            self._event(SourceEvent("WARNING", self._now_ns, text, source="preflight"))
         if self.gps is None:
             self._event(SourceEvent("GPS_MISSING", self._now_ns, "no GPS receiver configured: speed unknown", source="gps"))
         status, reason = "success", "duration reached" if duration_s else "stopped"

@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import signal as sps
 
 from logger import LoggerError
 from logger import format as fmt
@@ -118,6 +117,7 @@ def anti_alias_taps(q: int, stopband_db: float = 60.0) -> np.ndarray:
     """Linear-phase low-pass for decimation by q: pass band to 0.8, stop band from 1.0 of the new
     Nyquist frequency. Length 2·m·q + 1 so that the delay (m·q samples) is a whole number of
     output samples (the polyphase outputs then fall exactly on every q-th input sample)."""
+    from scipy import signal as sps  # lazily: keeps `carbody --help` fast
     nyq_new = 0.5 / q  # in cycles per input sample
     width = 0.2 * nyq_new / 0.5  # transition width as a fraction of the input Nyquist
     n, beta = sps.kaiserord(stopband_db, width)
@@ -162,6 +162,7 @@ class FirDecimator:
         return out
 
     def _run(self) -> tuple[np.ndarray, np.ndarray]:
+        from scipy import signal as sps  # lazily: keeps `carbody --help` fast
         buf = np.concatenate(self._parts) if len(self._parts) > 1 else self._parts[0]
         first = self._next_centre - self.delay - self._start  # offset of the first input needed
         seg = buf[first:] if first >= 0 else buf[:0]

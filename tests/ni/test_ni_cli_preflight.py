@@ -54,3 +54,22 @@ def test_each_configuration_error_is_one_line_exit_2_and_nothing_recorded(carbod
         assert "Traceback" not in res.stderr
         assert not out.exists(), name
     assert "StartTask" not in server.calls  # no acquisition was ever started
+
+
+def test_doubts_are_warned_and_recorded_without_refusing(carbody, env, tmp_path, fake_server):
+    """A sensitivity entered in mV/g (98 instead of 10) and a missing GPS port do not stop a
+    run on the train: they are printed once recording starts and kept as WARNING events."""
+    import json
+
+    server = fake_server()
+    cfg = tmp_path / "c.toml"
+    # range 50 m/s²: at 98 mV/(m/s²) that is 4.9 V, inside the 9233's ±5 V (the server checks it)
+    cfg.write_text(_config(n=1, sens=98.0) + f'range_ms2 = 50.0\n[gps]\nport = "{tmp_path / "no-such-receiver"}"\n')
+    out = tmp_path / "s"
+    res = subprocess.run(carbody + ["record", "--daq", "grpc://" + server.address, "--config", str(cfg), "--out", str(out),
+                                    "--duration", "1", "--quiet"], capture_output=True, text=True, env=env, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert "is unusual for an IEPE accelerometer" in res.stderr and "GPS receiver not found" in res.stderr
+    info = json.loads(subprocess.run(carbody + ["info", str(out), "--json"], capture_output=True, text=True, env=env,
+                                     check=True).stdout)
+    assert info["events"]["WARNING"] >= 2

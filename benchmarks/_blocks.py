@@ -1,0 +1,78 @@
+"""What the recorder benchmarks share: a 4-channel configuration and a source of pre-generated
+blocks (the fake DAQ's waveform), delivered as fast as the queue takes them or at the sample
+clock's pace."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+
+from logger.config import ChannelConfig, DaqConfig, RecordingConfig
+from logger.sim_daq import default_waveform
+from logger.sources import AccelBlock, ChannelDescriptor
+
+
+def four_channel_config(rate_hz: float) -> RecordingConfig:
+    cfg = RecordingConfig(daq=DaqConfig(sample_rate_hz=rate_hz),
+                          channels=tuple(ChannelConfig(name=f"ch{i}", physical_channel=f"cDAQ1Mod1/ai{i}") for i in range(4)))
+    return dataclasses.replace(cfg, recorder=dataclasses.replace(cfg.recorder, flush_seconds=0.5))
+
+
+class PregeneratedBlocks:
+    """An AccelSource replaying 10 s of pre-generated blocks, cyclically.
+
+    ``paced``: block k is handed over at start + (k+1)·n/fs of wall time (copy per block, as a
+    driver read would); otherwise as fast as the queue takes them, for ``seconds`` of data, on
+    a simulated clock (``now_ns``) starting at ``t0_ns``.
+    """
+
+    def __init__(self, rate_hz: float, *, seconds: float | None = None, paced: bool = False, n_channels: int = 4,
+                 block_s: float = 0.1, seed: int = 7, t0_ns: int = 1_718_346_600 * 10**9):
+        self.rate = rate_hz
+        self.paced = paced
+        self.n = int(round(rate_hz * block_s))
+        self.n_blocks = None if seconds is None else int(np.ceil(seconds * rate_hz / self.n))
+        wave = default_waveform(seed=seed)
+        self.bank = [wave(k * self.n, self.n, n_channels, rate_hz) for k in range(int(10 / block_s))]
+        self._channels = tuple(ChannelDescriptor(name=f"ch{i}", physical_channel=f"cDAQ1Mod1/ai{i}",
+                                                 actual_rate_hz=rate_hz, requested_rate_hz=rate_hz)
+                               for i in range(n_channels))
+        self.t0 = t0_ns
+        self.now_ns = t0_ns
+        self._stop = threading.Event()
+        self._thread = None
+
+    channels = property(lambda self: self._channels)
+    sample_rate_hz = property(lambda self: self.rate)
+
+    def open(self) -> None:
+        pass
+
+    def start(self, sink) -> None:
+        self._thread = threading.Thread(target=self._run, args=(sink,), daemon=True)
+        self._thread.start()
+
+    def _run(self, sink) -> None:
+        t0 = time.time_ns() if self.paced else self.t0
+        mono0 = time.monotonic()
+        k = 0
+        while not self._stop.is_set() and (self.n_blocks is None or k < self.n_blocks):
+            first = k * self.n
+            block = self.bank[k % len(self.bank)]
+            if self.paced:
+                due = mono0 + (k + 1) * self.n / self.rate
+                if self._stop.wait(max(0.0, due - time.monotonic())):
+                    return
+                arrival, block = time.time_ns(), block.copy()
+            else:
+                arrival = self.now_ns = t0 + int((first + self.n) / self.rate * 1e9)
+            sink(AccelBlock(first, t0 + int(first / self.rate * 1e9), arrival, self.rate, block))
+            k += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
