@@ -39,7 +39,18 @@ from .sources import AccelBlock, AccelSource, ChannelDescriptor
 
 log = logging.getLogger(__name__)
 
-SOFTWARE_VERSION = "carbody 0.1.0"
+def _software_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return f"carbody {version('carbody')}"
+    except Exception:  # running from a source tree that was never installed
+        return "carbody (not installed)"
+
+
+SOFTWARE_VERSION = _software_version()
+#: Wall-clock seconds past a recording's planned duration before it gives up waiting for samples.
+STALL_GRACE_S = 30.0
 
 
 def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
@@ -255,8 +266,10 @@ class Recorder:
                     break
                 if limit is not None and self._next_index >= limit:
                     break
-                if limit is not None and time.monotonic() - self._wall_start > duration_s + 30 and not self._is_fast():
-                    status, reason = "fail", "no samples arrived for the planned duration"
+                # A device gone for good must not keep a planned recording open forever. (A fast
+                # simulation runs ahead of the wall clock, so this never stops one early.)
+                if limit is not None and time.monotonic() - self._wall_start > duration_s + STALL_GRACE_S:
+                    status, reason = "fail", f"the planned {duration_s:g} s of samples did not arrive ({self._next_index / self._rate:.1f} s did)"
                     break
                 try:
                     item = self.queue.get(timeout=0.2)
@@ -280,12 +293,9 @@ class Recorder:
                     src.stop()
                 except Exception as exc:  # a source that fails to stop must not lose the part
                     log.warning("stopping %s failed: %s", type(src).__name__, exc)
-            if status != "fail" or self._part is not None:
+            if self._part is not None:
                 self._drain()
         return self._finish(status, reason)
-
-    def _is_fast(self) -> bool:
-        return self.clock is not time.time_ns
 
     def _drain(self) -> None:
         """Write what the sources delivered before they stopped: received data is never dropped."""
