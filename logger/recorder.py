@@ -507,6 +507,9 @@ class Recorder:
             "events": str(c.events),
             "end_time_ns": str(self._now_ns),
         }
+        # The GPS parser's own counters (every kind of rejected input, sentence types, ...).
+        closing.update({f"nmea_{k}": str(v) for k, v in sorted(self._assembler.counters.items())
+                        if k.startswith(("rejected_", "type_", "speed_")) or k in ("after_emit", "duplicates", "unattributed")})
         report = getattr(self.accel, "clock_report", None)
         if callable(report):
             closing.update({f"clock_{k}": str(v) for k, v in report().items()})

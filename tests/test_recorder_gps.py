@@ -50,6 +50,18 @@ def test_no_speed_on_samples_in_the_tunnel_beyond_the_max_gap(tunnel_run):
     assert lo <= kinds[0][1] <= lo + 1.5 and hi <= kinds[1][1] <= hi + 1.5
 
 
+def test_closing_record_counts_sentences_by_type(tunnel_run):
+    rec, _ = tunnel_run
+    c = rec.closing
+    # One epoch a second for 600 s (a u-blox M8: RMC, VTG, GGA, GSA, GSV each); the 60 tunnel
+    # epochs have no fix; speed from RMC on every valid one.
+    fixes = int(c["fixes"])
+    assert fixes in (600, 601)
+    assert int(c["nmea_type_RMC"]) == int(c["nmea_type_VTG"]) == int(c["nmea_type_GGA"]) == fixes
+    assert int(c["nmea_speed_rmc"]) == int(c["valid_fixes"]) == fixes - 60
+    assert int(c["nmea_rejected"]) == sum(int(v) for k, v in c.items() if k.startswith("nmea_rejected_"))
+
+
 def test_sequences_in_the_tunnel_are_flagged_and_left_out(tunnel_run):
     rec, train = tunnel_run
     a = analyse(rec)
