@@ -195,6 +195,7 @@ class Analysis:
     quality: dict = field(default_factory=dict)
     speed_trace: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (s since start, km/h)
     route: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (host ns, lat, lon), reports only
+    gps_latency_s: float = 0.0  # receiver output latency assumed when mapping GPS UTC
 
     def to_json(self) -> dict:
         df = self.config.df_hz
@@ -204,7 +205,9 @@ class Analysis:
             "sample_rate_hz": self.sample_rate_hz,
             "session": self.session,
             "config": dataclasses.asdict(self.config),
-            "gps_clock": {"offset_s": self.gps_offset_s, "spread_s": self.gps_offset_spread_s},
+            "gps_clock": {"offset_s": self.gps_offset_s, "spread_s": self.gps_offset_spread_s,
+                          "latency_s": self.gps_latency_s,
+                          "arrival_after_epoch_s": None if self.gps_offset_s is None else self.gps_offset_s + self.gps_latency_s},
             "chain": self.chain.to_json() if self.chain else None,
             "quality": self.quality,
             "notes": self.notes,
@@ -435,7 +438,8 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
         trace = ((track.time_ns - t0) / 1e9, track.speed_mps * 3.6)
     return Analysis(str(recording.path), channel, rate, cfg, freqs if freqs is not None else np.zeros(0), sequences, bins,
                     mapping.offset_ns / 1e9 if mapping else None, mapping.spread_s if mapping else None, notes,
-                    session=session, chain=chain, zones=zones, quality=quality, speed_trace=trace)
+                    session=session, chain=chain, zones=zones, quality=quality, speed_trace=trace,
+                    gps_latency_s=latency)
 
 
 def route_positions(recording: Recording, max_points: int = 5000):
@@ -580,7 +584,10 @@ def format_table(a: Analysis) -> str:
     lines = [f"{a.path}: channel {a.channel}, {a.sample_rate_hz:g} S/s, {len(a.sequences)} sequences of "
              f"{a.config.sequence_s:g} s ({flagged} flagged, {'used' if a.config.include_flagged else 'left out of the bins'})"]
     if a.gps_offset_s is not None:
-        lines.append(f"GPS UTC → host clock offset {a.gps_offset_s * 1e3:+.1f} ms (spread {a.gps_offset_spread_s * 1e3:.1f} ms)")
+        lines.append(f"GPS: an epoch's first sentence arrives {(a.gps_offset_s + a.gps_latency_s) * 1e3:+.1f} ms after its UTC "
+                     f"on the host clock (median; IQR {a.gps_offset_spread_s * 1e3:.1f} ms); less the receiver latency of "
+                     f"{a.gps_latency_s * 1e3:.0f} ms (gps.output_latency_s, unconfirmed) the host clock is "
+                     f"{a.gps_offset_s * 1e3:+.1f} ms off GPS UTC")
     if a.chain is not None and not a.chain.requested:
         lines.append(a.chain.note)
     lines.extend(a.notes)
