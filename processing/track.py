@@ -19,8 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 __all__ = [
     "TRACK_SPECTRA",
@@ -144,6 +142,8 @@ class TrackProfile:
         vl[:n, :n] = -a
         vl[:n, n:] = q * (b @ b.T)
         vl[n:, n:] = a.T
+        import scipy.linalg  # lazily: the CLI builds its parser from this module's names
+
         e = scipy.linalg.expm(vl * self.dx_m)
         self._phi = e[n:, n:].T
         qd = self._phi @ e[:n, n:]
@@ -171,7 +171,7 @@ class TrackProfile:
         z0 = vinv @ self._state
         states = np.empty((n, 2), dtype=complex)
         for i in range(2):
-            y, _ = scipy.signal.lfilter([1.0], [1.0, -lam[i]], wm[:, i], zi=[lam[i] * z0[i]])
+            y, _ = _lfilter([1.0], [1.0, -lam[i]], wm[:, i], zi=[lam[i] * z0[i]])
             states[:, i] = y
         x = (states @ vec.T).real
         out[:] = x @ self._c
@@ -205,3 +205,9 @@ class TrackProfile:
         out = self._values[i] * (1.0 - frac) + self._values[i + 1] * frac
         self._drop_before(hi - self._keep_behind)
         return out
+
+
+def _lfilter(b, a, x, zi):
+    import scipy.signal  # lazily, as above
+
+    return scipy.signal.lfilter(b, a, x, zi=zi)

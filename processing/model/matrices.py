@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-import scipy.optimize
 
 from processing import AnalysisError
 from processing.model.params import VehicleParams
@@ -61,6 +60,8 @@ class FreeFreeMode:
     norm: float = field(default=0.0)
 
     def __post_init__(self) -> None:
+        import scipy.optimize  # lazily: the CLI builds its parser from this module's names
+
         bl = scipy.optimize.brentq(lambda x: math.cos(x) * math.cosh(x) - 1.0, 4.6, 4.8, xtol=1e-14)
         object.__setattr__(self, "beta_l", bl)
         xi = np.linspace(-self.L / 2, self.L / 2, 4001)
