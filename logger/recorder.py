@@ -9,6 +9,7 @@ recording goes on, or ends cleanly with the reason in the closing record.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import datetime as dt
 import json
@@ -205,7 +206,7 @@ class Recorder:
         self._last_flush_wall = 0.0
         self._last_fsync_wall = 0.0
         self._last_status_wall = 0.0
-        self._last_block_rms: float | None = None
+        self._rms_window: collections.deque[tuple[int, float]] = collections.deque()  # (samples, sum of squares), ≈ last 1 s
         self._now_ns = 0
         self._wall_start = 0.0
 
@@ -355,7 +356,10 @@ class Recorder:
             self._part.write(fmt.accel_topic(ch.name), b.arrival_time_ns, b.first_sample_time_ns, data)
             self.counters.samples[ch.name] = self.counters.samples.get(ch.name, 0) + b.n_samples
         self._next_index = max(self._next_index, b.first_sample_index + b.n_samples)
-        self._last_block_rms = float(np.sqrt(np.mean(np.square(b.samples[0], dtype=np.float64))))
+        # Running 1-s r.m.s. of the first channel for the status line.
+        self._rms_window.append((b.n_samples, float(np.dot(b.samples[0].astype(np.float64), b.samples[0]))))
+        while sum(n for n, _ in self._rms_window) - self._rms_window[0][0] >= self._rate:
+            self._rms_window.popleft()
 
     def _on_line(self, line: RawLine) -> None:
         self._now_ns = max(self._now_ns, line.receive_time_ns)
@@ -537,6 +541,10 @@ class Recorder:
             self._last_status_wall = wall
             self.status(self._status(wall))
 
+    def _rms_1s(self) -> float | None:
+        n = sum(k for k, _ in self._rms_window)
+        return float(np.sqrt(sum(q for _, q in self._rms_window) / n)) if n else None
+
     def _status(self, wall: float) -> Status:
         speed = self._speed[0] * 3.6 if self._speed is not None and self._fix_state == "valid" else None
         try:
@@ -551,7 +559,7 @@ class Recorder:
             lost_samples=self.counters.lost_samples,
             speed_kmh=speed,
             fix_valid=self._fix_state == "valid",
-            rms_1s=self._last_block_rms,
+            rms_1s=self._rms_1s(),
             part=self._part.path.name if self._part else "",
             free_bytes=free,
         )

@@ -186,3 +186,15 @@ def test_full_disk_ends_the_recording_cleanly(tmp_path, env, carbody):
     info = json.loads(subprocess.run([*carbody, "info", str(out), "--json"], env=env, capture_output=True, text=True, check=True).stdout)
     assert info["recovered"] is True
     assert info["duration_s"] > 10  # ~400 kB of the part were written before the error
+
+
+def test_status_line_figures(tmp_path, record_fast):
+    seen = []
+    record_fast(tmp_path / "s", 30.0, status=seen.append, status_interval_s=0.0)
+    last = seen[-1]
+    assert last.sample_rate_hz == 2000.0 and last.lost_samples == 0 and last.part == "part-0000.mcap"
+    assert last.samples >= 29 * 2000 and last.fix_valid and last.speed_kmh is not None
+    # the 1-s r.m.s. is the r.m.s. of the last second of samples
+    x = load_channel(Recording(tmp_path / "s"), "carbody_mid_z")[1]
+    k = last.samples
+    assert last.rms_1s == pytest.approx(float(np.sqrt(np.mean(x[k - 2000:k].astype(np.float64) ** 2))), rel=1e-6)
