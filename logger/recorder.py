@@ -318,7 +318,9 @@ class Recorder:
             self._on_line(item)
         elif isinstance(item, SourceEvent):
             self._event(item)
-            if item.kind == "ERROR":
+            # An acquisition error ends the recording (the part is closed, the reason kept); a
+            # GPS error does not: acceleration goes on, without speed.
+            if item.kind == "ERROR" and item.source != "gps":
                 return item.message or "source error"
         else:
             log.warning("ignoring unknown item %r", type(item).__name__)

@@ -135,3 +135,28 @@ def test_unplug_and_replug_the_receiver_during_a_recording(tmp_path, device, sim
     # Fixes before the unplug and after the replug.
     times = [f.receive_time_ns for f in rec.fixes]
     assert any(t < marks["unplug"] for t in times) and any(t > marks["replug"] for t in times)
+
+
+class BrokenReceiver:
+    """A GPS source whose reader thread dies at once (as SerialReceiver reports a crash)."""
+
+    def describe(self):
+        return {"model": "broken"}
+
+    def start(self, sink):
+        from gps.events import SourceEvent
+
+        sink(SourceEvent("ERROR", time.time_ns(), "GPS reader on /dev/ttyACM0 stopped: boom", source="gps"))
+
+    def stop(self):
+        pass
+
+
+def test_a_gps_failure_does_not_end_the_recording(tmp_path, simulated_config):
+    cfg = simulated_config(simulation={"waveform": "two-resonance"})
+    train = SimulatedTrain(cfg, fast=True, emit_gps=False, duration_s=5.0)
+    closing = Recorder(cfg, tmp_path / "s", train, BrokenReceiver(), clock=train.clock, queue_maxsize=64).run(duration_s=5.0)
+    assert closing["exit_status"] == "success"
+    assert int(closing["samples_per_channel"]) == 10_000
+    rec = Recording(tmp_path / "s")
+    assert [e.kind for e in rec.events if e.kind == "ERROR"] == ["ERROR"]
