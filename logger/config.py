@@ -84,7 +84,10 @@ class RecorderConfig:
     part_minutes: float = 10.0
     # A chunk is finalised and fsynced at least this often (seconds of data): what a crash loses.
     flush_seconds: float = 0.5
-    min_free_bytes: int = 200_000_000
+    min_free_bytes: int = 200_000_000  # pre-flight: refuse to start below this (plus the planned data)
+    # During the run: below this much free disk the recording stops and closes its part
+    # properly (summary, closing record) rather than running into a failed write.
+    stop_free_bytes: int = 50_000_000
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,8 @@ def _software_version() -> str:
 SOFTWARE_VERSION = _software_version()
 #: Wall-clock seconds past a recording's planned duration before it gives up waiting for samples.
 STALL_GRACE_S = 30.0
+#: How often (wall seconds) the free disk space is checked during a recording.
+DISK_CHECK_INTERVAL_S = 5.0
 
 
 def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
@@ -206,6 +208,7 @@ class Recorder:
         self._last_flush_wall = 0.0
         self._last_fsync_wall = 0.0
         self._last_status_wall = 0.0
+        self._last_disk_check = 0.0
         self._rms_window: collections.deque[tuple[int, float]] = collections.deque()  # (samples, sum of squares), ≈ last 1 s
         self._now_ns = 0
         self._wall_start = 0.0
@@ -282,6 +285,10 @@ class Recorder:
                     status, reason = "fail", fatal
                     break
                 self._housekeeping()
+                low = self._disk_low()
+                if low:
+                    status, reason = "fail", low
+                    break
         except OSError as exc:
             status, reason = "fail", f"write error: {exc.strerror or exc}"
             log.error("recording failed: %s", reason)
@@ -542,6 +549,21 @@ class Recorder:
         if self.status is not None and wall - self._last_status_wall >= self.status_interval_s:
             self._last_status_wall = wall
             self.status(self._status(wall))
+
+    def _disk_low(self) -> str | None:
+        """Checked every few seconds: a nearly full disk ends the recording while the part can
+        still be closed properly."""
+        wall = time.monotonic()
+        if wall - self._last_disk_check < DISK_CHECK_INTERVAL_S:
+            return None
+        self._last_disk_check = wall
+        try:
+            free = shutil.disk_usage(self.session_dir).free
+        except OSError:
+            return None
+        if free < self.cfg.recorder.stop_free_bytes:
+            return f"disk almost full: {free / 1e6:.0f} MB free (recorder.stop_free_bytes = {self.cfg.recorder.stop_free_bytes / 1e6:.0f} MB)"
+        return None
 
     def _rms_1s(self) -> float | None:
         n = sum(k for k, _ in self._rms_window)

@@ -198,3 +198,28 @@ def test_status_line_figures(tmp_path, record_fast):
     x = load_channel(Recording(tmp_path / "s"), "carbody_mid_z")[1]
     k = last.samples
     assert last.rms_1s == pytest.approx(float(np.sqrt(np.mean(x[k - 2000:k].astype(np.float64) ** 2))), rel=1e-6)
+
+
+def test_nearly_full_disk_stops_and_closes_the_part(tmp_path, record_fast, simulated_config, monkeypatch):
+    """Below recorder.stop_free_bytes the recording ends with its part properly closed. (The
+    free space is faked: filling a real disk is not something a test should do.)"""
+    import shutil as _shutil
+
+    from logger import recorder as recorder_mod
+
+    real = _shutil.disk_usage
+    calls = []
+
+    def usage(path):
+        calls.append(path)
+        u = real(path)
+        # plenty at the pre-flight, then 10 MB left
+        return u if len(calls) <= 1 else u._replace(free=10_000_000)
+
+    monkeypatch.setattr(recorder_mod.shutil, "disk_usage", usage)
+    monkeypatch.setattr(recorder_mod, "DISK_CHECK_INTERVAL_S", 0.0)
+    closing, _ = record_fast(tmp_path / "s", 600.0, simulated_config())
+    assert closing["exit_status"] == "fail" and closing["reason"].startswith("disk almost full: 10 MB free")
+    rec = Recording(tmp_path / "s")
+    assert not rec.recovered and rec.closing["exit_status"] == "fail"
+    assert int(rec.closing["samples_per_channel"]) < 600 * 2000
