@@ -456,7 +456,7 @@ class Recorder:
             lost_samples=ev.lost_samples,
         )
         if ev.kind in ("GAP", "OVERFLOW", "DEVICE_LOST", "ERROR", "GPS_MISSING", "WARNING"):
-            log.warning("%s: %s", ev.kind, ev.message)
+            log.warning("%s", ev.message if ev.kind == "WARNING" else f"{ev.kind}: {ev.message}")
         self._part.write(fmt.TOPIC_EVENT, ev.time_ns, ev.time_ns, msg.SerializeToString())
 
     # ----------------------------------------------------------------- parts
