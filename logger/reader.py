@@ -82,6 +82,17 @@ class FixRecord:
 
 
 @dataclass(frozen=True)
+class PositionRecord:
+    """One /gps/fix (foxglove.LocationFix): where the train was."""
+
+    log_time_ns: int
+    gps_time_ns: int
+    lat: float
+    lon: float
+    alt_m: float
+
+
+@dataclass(frozen=True)
 class EventRecord:
     time_ns: int
     kind: str
@@ -174,26 +185,35 @@ def decode_fix(msg: Message) -> FixRecord:
                      m.epoch_receive_time_ns or m.receive_time_ns)
 
 
+def decode_position(msg: Message) -> PositionRecord:
+    m = fmt.TOPIC_MESSAGES[fmt.TOPIC_FIX].FromString(msg.data)
+    return PositionRecord(msg.log_time, m.timestamp.ToNanoseconds(), m.latitude, m.longitude, m.altitude)
+
+
 def decode_event(msg: Message) -> EventRecord:
     m = fmt.LoggerEvent.FromString(msg.data)
     return EventRecord(m.time_ns, fmt.event_kind_name(m.kind), m.message, m.source, m.sample_index, m.lost_samples)
 
 
 class Recording:
-    """A part or a session. Construction scans every part once (GPS, events, metadata);
+    """A part or a session. Construction scans every part once (GPS fixes and positions, events,
+    metadata);
     acceleration is streamed on demand by :meth:`blocks`."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.parts: list[PartInfo] = []
         self.fixes: list[FixRecord] = []
+        self.positions: list[PositionRecord] = []
         self.events: list[EventRecord] = []
-        small = {fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT}
+        small = {fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT, fmt.TOPIC_FIX}
         for p in part_paths(path):
             info = PartInfo(p)
             for topic, msg in iter_part(p, info, topics=small):
                 if topic == fmt.TOPIC_VELOCITY:
                     self.fixes.append(decode_fix(msg))
+                elif topic == fmt.TOPIC_FIX:
+                    self.positions.append(decode_position(msg))
                 else:
                     self.events.append(decode_event(msg))
             self.parts.append(info)

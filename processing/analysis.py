@@ -444,20 +444,14 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
 
 def route_positions(recording: Recording, max_points: int = 5000):
     """(host time ns, lat, lon) of the recorded position fixes (``/gps/fix``), thinned to at
-    most ``max_points``; None without any. One more pass over the parts: for reports only."""
-    from logger.reader import read_messages
-
-    t, lat, lon = [], [], []
-    for p in recording.parts:
-        for _, msg in read_messages(p.path, topics={fmt.TOPIC_FIX}):
-            m = fmt.LocationFix.FromString(msg.data)
-            t.append(msg.log_time)
-            lat.append(m.latitude)
-            lon.append(m.longitude)
-    if not t:
+    most ``max_points``; None without any. For reports."""
+    pos = recording.positions
+    if not pos:
         return None
-    step = max(1, len(t) // max_points)
-    return np.asarray(t[::step], dtype=np.int64), np.asarray(lat[::step]), np.asarray(lon[::step])
+    step = max(1, len(pos) // max_points)
+    pos = pos[::step]
+    return (np.asarray([p.log_time_ns for p in pos], dtype=np.int64), np.asarray([p.lat for p in pos]),
+            np.asarray([p.lon for p in pos]))
 
 
 def _set_peaks(obj, bounce, bending, df_hz: float) -> None:

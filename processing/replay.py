@@ -43,7 +43,7 @@ import numpy as np
 
 from logger import LoggerError
 from logger import format as fmt
-from logger.reader import BlockRecord, Recording, decode_block, iter_part
+from logger.reader import BlockRecord, Recording
 
 from . import ProcessingError
 
@@ -71,7 +71,6 @@ class ReplayConfig:
     spectrogram_max_hz: float = 30.0
     max_track_gap_s: float = 3.0  # fixes further apart start a new line of the track on the map
     batch_s: float = 60.0  # acceleration sent in batches of this many seconds
-    max_hold_s: float = 600.0  # longest a sample waits for the next position (its distance)
 
 
 @dataclass
@@ -256,10 +255,9 @@ class RouteClock:
         self._lon: list[float] = []
         self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def add_fix(self, msg) -> None:
-        """A foxglove.LocationFix (its timestamp is GPS UTC)."""
-        lat, lon = float(msg.latitude), float(msg.longitude)
-        t = msg.timestamp.ToNanoseconds()
+    def add_position(self, utc_ns: int, lat: float, lon: float) -> None:
+        """One /gps/fix position (its time is GPS UTC)."""
+        t, lat, lon = int(utc_ns), float(lat), float(lon)
         if t > 0 and math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180:
             self._utc.append(t)
             self._lat.append(lat)
@@ -275,10 +273,6 @@ class RouteClock:
             lat, lon = np.array(self._lat, float)[o], np.array(self._lon, float)[o]
             self._arrays = (t[o], lat, lon, cumulative_distance_m(lat, lon))
         return self._arrays
-
-    @property
-    def last_fix_utc_ns(self) -> int | None:
-        return max(self._utc[-8:]) if self._utc else None
 
     def utc(self, host_ns) -> np.ndarray:
         return np.asarray(host_ns, np.int64) - self.offset_ns
@@ -309,29 +303,20 @@ def _clock_offset_ns(recording: Recording) -> int | None:
     return mapping.offset_ns if mapping else None
 
 
-def iter_blocks_and_fixes(recording: Recording, channel: str, clock: RouteClock):
-    """The blocks of one channel in sample order (as ``Recording.blocks``), handing the
-    /gps/fix positions met on the way to ``clock``: one pass instead of two."""
-    topic = fmt.accel_topic(channel)
-    location_fix = fmt.TOPIC_MESSAGES[fmt.TOPIC_FIX]
-    for p in recording.parts:
-        for t, msg in iter_part(p.path, topics={topic, fmt.TOPIC_FIX}):
-            if t == fmt.TOPIC_FIX:
-                clock.add_fix(location_fix.FromString(msg.data))
-            else:
-                yield decode_block(t, msg)
+def route_clock(recording: Recording, offset_ns: int) -> RouteClock:
+    """The clock of a replay, with every recorded position (the reader's scan already has them)."""
+    clock = RouteClock(offset_ns, distance_timeline=bool(recording.positions))
+    for p in recording.positions:
+        clock.add_position(p.gps_time_ns, p.lat, p.lon)
+    return clock
 
 
 # --- the acceleration stream -----------------------------------------------------------------
 
 class ChannelReplay:
     """Receives the blocks of one channel in order; sends acceleration (full rate or decimated)
-    in batches, and the 1-s r.m.s. at the end.
-
-    A batch is sent only up to the last position received, so that every sample's distance is
-    interpolated between real fixes; samples are held back at most ``max_hold_s`` (a long
-    position outage: their distance is then held at the last fix's).
-    """
+    in batches, and the 1-s r.m.s. at the end. Every position is in the clock before the first
+    block (the reader's scan has them), so each sample's distance is known when it is sent."""
 
     def __init__(self, rr, stream, channel: str, rate_hz: float, clock: RouteClock, cfg: ReplayConfig, summary: ReplaySummary):
         self.rr, self.stream, self.channel, self.rate, self.clock, self.summary = rr, stream, channel, rate_hz, clock, summary
@@ -340,7 +325,6 @@ class ChannelReplay:
         self.decimator = FirDecimator(self.q, anti_alias_taps(self.q, cfg.stopband_db)) if self.q > 1 else None
         self.rms = WindowRms(max(1, int(round(cfg.rms_window_s * rate_hz))))
         self.batch = max(1, int(cfg.batch_s * rate_hz / self.q))
-        self.max_hold = max(self.batch, int(cfg.max_hold_s * rate_hz / self.q))
         self._idx: list[np.ndarray] = []
         self._val: list[np.ndarray] = []
         self._pending = 0
@@ -362,7 +346,7 @@ class ChannelReplay:
         else:
             self._take(*self.decimator.push(b.first_sample_index, x))
         if self._pending >= self.batch:
-            self._send(final=False)
+            self._send()
 
     def _host_time(self, idx: np.ndarray) -> np.ndarray:
         # Sample i of a run was taken at t_run + (i − i_run)/rate (docs/recording-format.md).
@@ -377,27 +361,21 @@ class ChannelReplay:
             self._val.append(val)
             self._pending += len(idx)
 
-    def _send(self, final: bool) -> None:
+    def _send(self) -> None:
         if not self._pending:
             return
         idx = np.concatenate(self._idx)
         val = np.concatenate(self._val)
         utc = self.clock.utc(self._host_time(idx))
-        cut = len(idx)
-        if self.clock.distance_timeline and not final and len(idx) <= self.max_hold:
-            last = self.clock.last_fix_utc_ns
-            cut = 0 if last is None else int(np.searchsorted(utc, last, side="right"))
-        self._idx, self._val, self._pending = [idx[cut:]], [val[cut:]], len(idx) - cut
-        if cut == 0:
-            return
-        self.rr.send_columns(self.entity, indexes=_indexes(self.rr, self.clock, utc[:cut], idx[:cut]),
-                             columns=self.rr.Scalars.columns(scalars=val[:cut].astype(np.float64)), recording=self.stream)
-        self.summary.add(self.entity, cut)
+        self._idx, self._val, self._pending = [], [], 0
+        self.rr.send_columns(self.entity, indexes=_indexes(self.rr, self.clock, utc, idx),
+                             columns=self.rr.Scalars.columns(scalars=val.astype(np.float64)), recording=self.stream)
+        self.summary.add(self.entity, len(idx))
 
     def finish(self) -> None:
         if self.decimator is not None:
             self._take(*self.decimator.flush())
-        self._send(final=True)
+        self._send()
         rr = self.rr
         name = f"{self.channel} (full rate, {self.rate:g} S/s)" if self.q == 1 else \
             f"{self.channel} (decimated ×{self.q} to {self.rate / self.q:g} S/s, FIR anti-alias)"
@@ -413,7 +391,7 @@ class ChannelReplay:
 
 class _TeeRecording:
     """The recording as the analysis sees it, with the analysed channel's blocks also handed to
-    the replay as the analysis reads them (and the positions to the clock): one pass over the
+    the replay as the analysis reads them: one pass over the
     acceleration serves both. If the analysis did not read that channel exactly once from start
     to end, ``complete`` stays False and the replay reads it itself."""
 
@@ -430,7 +408,7 @@ class _TeeRecording:
             yield from self._rec.blocks(channel)
             return
         self._used = True
-        for b in iter_blocks_and_fixes(self._rec, channel, self._clock):
+        for b in self._rec.blocks(channel):
             self._sink.feed(b)
             yield b
         self.complete = True
@@ -499,18 +477,17 @@ def replay(recording: Recording, stream, cfg: ReplayConfig = ReplayConfig()) -> 
     summary.gps_offset_s = None if offset is None else offset / 1e9
     if offset is None:
         summary.notes.append("no valid GPS fix: gps_time is the host clock, not GPS UTC")
-    clock = RouteClock(offset or 0, distance_timeline=recording.message_count(fmt.TOPIC_FIX) > 0)
+    clock = route_clock(recording, offset or 0)
 
-    # Acceleration: the analysed channel (and the positions) ride along with the analysis's pass.
+    # Acceleration: the analysed channel rides along with the analysis's pass.
     sinks = {c: ChannelReplay(rr, stream, c, rate, clock, cfg, summary) for c in channels}
     tee = _TeeRecording(recording, channel, sinks[channel], clock)
     analysis = analyse(tee, AnalysisConfig(channel=channel))
     if not tee.complete:
         log.warning("the analysis did not stream %s once; reading it again for the replay", channel)
         summary.rows.pop(f"/accel/{channel}", None)
-        clock = RouteClock(clock.offset_ns, clock.distance_timeline)
         sinks = {c: ChannelReplay(rr, stream, c, rate, clock, cfg, summary) for c in channels}
-        for b in iter_blocks_and_fixes(recording, channel, clock):
+        for b in recording.blocks(channel):
             sinks[channel].feed(b)
     for c in channels:
         if c != channel:
