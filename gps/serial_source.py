@@ -157,7 +157,7 @@ class SerialReceiver:
         try:
             self._loop(sink)
         except Exception as exc:  # last resort: the recording must go on without GPS
-            log.exception("GPS serial thread failed")
+            log.error("GPS serial thread failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
             self._event(sink, "ERROR", f"GPS reader on {self.port} stopped: {exc!r}")
         finally:
             self._close()

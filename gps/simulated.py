@@ -378,6 +378,6 @@ class SimulatedReceiver:
             for line in framer.flush():
                 sink(RawLine(time.time_ns(), line))
         except Exception as exc:  # never let the source thread die silently
-            log.exception("simulated GPS failed")
+            log.error("simulated GPS failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
             sink(SourceEvent("ERROR", time.time_ns(), f"simulated GPS failed: {exc}",
                              source=self.name))

@@ -294,7 +294,7 @@ class Recorder:
             log.error("recording failed: %s", reason)
         except Exception as exc:  # never crash in the field: end the part cleanly, say why
             status, reason = "fail", f"internal error: {type(exc).__name__}: {exc}"
-            log.exception("recording failed")
+            log.error("recording failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
         finally:
             for src in reversed(started):
                 try:
@@ -334,6 +334,11 @@ class Recorder:
         return None
 
     def _on_block(self, b: AccelBlock) -> None:
+        shape = getattr(b.samples, "shape", ())
+        if len(shape) != 2 or shape[0] != len(self._channels):
+            # A source bug: refuse the block whole rather than write part of it.
+            raise ValueError(f"malformed block at sample {b.first_sample_index}: samples of shape {shape}, "
+                             f"expected ({len(self._channels)}, n)")
         self._now_ns = max(self._now_ns, b.arrival_time_ns)
         if self._first_time_ns is None:
             self._first_time_ns = b.first_sample_time_ns

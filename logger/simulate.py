@@ -183,7 +183,7 @@ class SimulatedTrain:
         try:
             self._produce(sink)
         except Exception as exc:  # report as data, never kill the recorder
-            log.exception("simulated train failed")
+            log.error("simulated train failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
             sink(SourceEvent("ERROR", self.clock(), f"simulated source failed: {exc}", source="daq"))
 
     def _produce(self, sink: Sink) -> None:

@@ -341,7 +341,7 @@ class ReplaySource:
                 sink(AccelBlock(index, t0 + int(round(index * 1e9 / fs)), end_ns, fs, block.astype(np.float32)))
                 index += m
         except Exception as exc:  # reported as data: the recorder ends the session cleanly
-            log.exception("import replay failed")
+            log.error("import replay failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
             sink(SourceEvent("ERROR", self._now, f"import failed: {exc}", source="daq"))
 
 

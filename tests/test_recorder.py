@@ -223,3 +223,40 @@ def test_nearly_full_disk_stops_and_closes_the_part(tmp_path, record_fast, simul
     rec = Recording(tmp_path / "s")
     assert not rec.recovered and rec.closing["exit_status"] == "fail"
     assert int(rec.closing["samples_per_channel"]) < 600 * 2000
+
+
+def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, simulated_config, capfd):
+    import logging
+    import threading as _threading
+
+    from logger.recorder import Recorder
+    from logger.sources import AccelBlock, ChannelDescriptor
+
+    class Malformed:
+        """Delivers good blocks, then one whose samples have the wrong shape."""
+
+        channels = (ChannelDescriptor(name="carbody_mid_z"),)
+        sample_rate_hz = 2000.0
+
+        def open(self):
+            pass
+
+        def start(self, sink):
+            def run():
+                for k in range(5):
+                    sink(AccelBlock(k * 200, k * 10**8, k * 10**8, 2000.0, np.zeros((1, 200), np.float32)))
+                sink(AccelBlock(1000, 5 * 10**8, 5 * 10**8, 2000.0, np.zeros(200, np.float32)))  # 1-D
+            self.t = _threading.Thread(target=run)
+            self.t.start()
+
+        def stop(self):
+            self.t.join()
+
+    logging.basicConfig(level=logging.WARNING, force=True)
+    closing = Recorder(simulated_config(), tmp_path / "s", Malformed(), None, clock=lambda: 10**9).run(duration_s=10.0)
+    assert closing["exit_status"] == "fail"
+    assert closing["reason"] == "internal error: ValueError: malformed block at sample 1000: samples of shape (200,), expected (1, n)"
+    rec = Recording(tmp_path / "s")
+    assert not rec.recovered and rec.closing["exit_status"] == "fail"
+    assert load_channel(rec, "carbody_mid_z")[1].size == 1000  # everything before it is kept
+    assert "Traceback" not in capfd.readouterr().err
