@@ -225,8 +225,7 @@ def test_nearly_full_disk_stops_and_closes_the_part(tmp_path, record_fast, simul
     assert int(rec.closing["samples_per_channel"]) < 600 * 2000
 
 
-def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, simulated_config, capfd):
-    import logging
+def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, simulated_config, caplog):
     import threading as _threading
 
     from logger.recorder import Recorder
@@ -252,11 +251,14 @@ def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, sim
         def stop(self):
             self.t.join()
 
-    logging.basicConfig(level=logging.WARNING, force=True)
+    caplog.set_level("WARNING")  # as `carbody` runs without --debug
     closing = Recorder(simulated_config(), tmp_path / "s", Malformed(), None, clock=lambda: 10**9).run(duration_s=10.0)
     assert closing["exit_status"] == "fail"
     assert closing["reason"] == "internal error: ValueError: malformed block at sample 1000: samples of shape (200,), expected (1, n)"
     rec = Recording(tmp_path / "s")
     assert not rec.recovered and rec.closing["exit_status"] == "fail"
     assert load_channel(rec, "carbody_mid_z")[1].size == 1000  # everything before it is kept
-    assert "Traceback" not in capfd.readouterr().err
+    # one error line, no traceback attached (that is for --debug)
+    errors = [r for r in caplog.records if r.levelname == "ERROR"]
+    assert [r.getMessage() for r in errors] == ["recording failed: ValueError('" + closing["reason"].split(": ", 2)[2] + "')"]
+    assert all(r.exc_info is None for r in errors)
