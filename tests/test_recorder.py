@@ -261,4 +261,4 @@ def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, sim
     # one error line, no traceback attached (that is for --debug)
     errors = [r for r in caplog.records if r.levelname == "ERROR"]
     assert [r.getMessage() for r in errors] == ["recording failed: ValueError('" + closing["reason"].split(": ", 2)[2] + "')"]
-    assert all(r.exc_info is None for r in errors)
+    assert not any(r.exc_info for r in errors)
