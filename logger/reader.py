@@ -11,13 +11,15 @@ from __future__ import annotations
 import json
 import logging
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from . import RecordingError
@@ -127,22 +129,78 @@ def _check_file(p: Path) -> None:
         raise RecordingError(f"{p}: not an MCAP file")
 
 
+_MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
+_OP_CHANNEL, _OP_MESSAGE = 0x04, 0x05
+
+
+def _chunk_bytes(chunk: Chunk) -> bytes:
+    """A chunk's records, decompressed and checked against its CRC."""
+    if chunk.compression == "zstd":
+        data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise McapError(f"unsupported chunk compression {chunk.compression!r}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise McapError("chunk CRC mismatch (damaged chunk)")
+    return data
+
+
+def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None):
+    """Parse a chunk's records directly (mcap's record objects cost most of a read otherwise):
+    channels are noted, messages counted, and only those on ``topics`` are built."""
+    pos, n = 0, len(data)
+    header, message = _RECORD_HEADER, _MESSAGE_HEADER
+    while pos < n:
+        if pos + header.size > n:
+            raise McapError("truncated record in chunk")
+        op, length = header.unpack_from(data, pos)
+        body, pos = pos + header.size, pos + header.size + length
+        if pos > n:
+            raise McapError("record runs past the end of its chunk")
+        if op == _OP_MESSAGE:
+            cid, seq, log_time, publish_time = message.unpack_from(data, body)
+            topic = channels.get(cid)
+            if topic is None:
+                continue
+            counts[topic] = counts.get(topic, 0) + 1
+            if topics is None or topic in topics:
+                yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                     data=data[body + message.size:pos])
+        elif op == _OP_CHANNEL:
+            cid, _schema = struct.unpack_from("<HH", data, body)
+            (size,) = struct.unpack_from("<I", data, body + 4)
+            channels[cid] = data[body + 8:body + 8 + size].decode("utf-8")
+        # schemas and unknown records: skipped by their length
+
+
 def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
     """Yield (topic, message) of any MCAP file in file order; fills ``info`` (metadata,
-    attachments, counts) as it goes. Stops quietly at a cut: ``info.recovered`` says so."""
+    attachments, counts) as it goes. Stops quietly at a cut: ``info.recovered`` says so.
+
+    Top-level records come from mcap's streaming reader (which yields a chunk only when it is
+    complete: what makes a cut part recoverable); the records inside chunks are parsed here."""
     _check_file(path)
     info = info if info is not None else PartInfo(path)
     channels: dict[int, str] = {}
+    counts = info.message_counts
     complete = False
     with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False)
+        reader = StreamReader(f, skip_magic=False, emit_chunks=True)
         try:
             for rec in reader.records:
-                if isinstance(rec, Message):
+                if isinstance(rec, Chunk):
+                    yield from _chunk_messages(_chunk_bytes(rec), channels, counts, topics)
+                elif isinstance(rec, Message):
                     topic = channels.get(rec.channel_id)
                     if topic is None:
                         continue
-                    info.message_counts[topic] = info.message_counts.get(topic, 0) + 1
+                    counts[topic] = counts.get(topic, 0) + 1
                     if topics is None or topic in topics:
                         yield topic, rec
                 elif isinstance(rec, Channel):

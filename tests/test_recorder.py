@@ -262,3 +262,17 @@ def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, sim
     errors = [r for r in caplog.records if r.levelname == "ERROR"]
     assert [r.getMessage() for r in errors] == ["recording failed: ValueError('" + closing["reason"].split(": ", 2)[2] + "')"]
     assert not any(r.exc_info for r in errors)
+
+
+def test_a_damaged_chunk_ends_the_read_there_and_keeps_what_came_before(session60, tmp_path):
+    out, _, _ = session60
+    data = bytearray((out / "part-0000.mcap").read_bytes())
+    _, x_full = load_channel(Recording(out), "carbody_mid_z")
+    data[len(data) // 2] ^= 0xFF  # one flipped bit pattern in the middle of the data section
+    p = tmp_path / "damaged.mcap"
+    p.write_bytes(bytes(data))
+    rec = Recording(p)
+    assert rec.recovered and rec.parts[0].error
+    idx, x = load_channel(rec, "carbody_mid_z")
+    assert 0.3 * len(x_full) < len(x) < 0.7 * len(x_full)
+    assert x.tobytes() == x_full[: len(x)].tobytes()  # nothing after the damage, nothing wrong before it
