@@ -175,7 +175,6 @@ class SpeedProfile:
         t = t + np.concatenate([[0.0], np.cumsum(dwell)[:-1]])
         hold = np.flatnonzero(dwell > 0)
         out_t = np.insert(t, hold + 1, t[hold] + dwell[hold])
-        out_s = np.insert(s, hold + 1, s[hold])
         out_v = np.insert(v, hold + 1, 0.0)
         # Limit the jerk as drivers and traction control do: resample on a uniform time grid
         # and smooth the speed over `jerk_smoothing_s` (a step in acceleration becomes a ramp),

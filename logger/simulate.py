@@ -118,7 +118,6 @@ class SimulatedTrain:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._channels: tuple[ChannelDescriptor, ...] = ()
-        self._gps_started = False
 
     # AccelSource ---------------------------------------------------------------
     @property

@@ -42,7 +42,6 @@ from pathlib import Path
 import numpy as np
 
 from logger import LoggerError
-from logger import format as fmt
 from logger.reader import BlockRecord, Recording
 
 from . import ProcessingError

@@ -14,7 +14,7 @@ import pytest
 from gps.route import SpeedProfile
 from logger import RecordingError
 from logger import format as fmt
-from logger.reader import Recording, iter_part, load_channel
+from logger.reader import Recording, load_channel
 from logger.simulate import TwoResonanceWaveform
 
 

@@ -172,13 +172,18 @@ def _table(f: np.ndarray, cols: dict[str, np.ndarray], fmt: str = "{:12.5g}") ->
         print(f"{fi:10.4f}" + "".join(fmt.format(c[i]).rjust(14) for c in cols.values()))
 
 
-def _cmd_frf(args) -> int:
+def _single_speed(args, refusal: str):
+    """(model, frequencies, speed array of one, points) for the one-speed commands."""
     model = _model(args)
     f = _freqs(args)
     v = parse_speeds_kmh(args.speed)
     if v.size != 1:
-        raise AnalysisError("frf takes one --speed")
-    pts = _points(args, model)
+        raise AnalysisError(refusal)
+    return model, f, v, _points(args, model)
+
+
+def _cmd_frf(args) -> int:
+    model, f, v, pts = _single_speed(args, "frf takes one --speed")
     H = frf(model, f, v / 3.6, pts, quantity=args.quantity)[0]
     unit = "(m/s^2)/m" if args.quantity == "acceleration" else "m/m"
     if args.json:
@@ -195,12 +200,7 @@ def _cmd_frf(args) -> int:
 
 
 def _cmd_psd(args) -> int:
-    model = _model(args)
-    f = _freqs(args)
-    v = parse_speeds_kmh(args.speed)
-    if v.size != 1:
-        raise AnalysisError("psd takes one --speed; use rms for a speed range")
-    pts = _points(args, model)
+    model, f, v, pts = _single_speed(args, "psd takes one --speed; use rms for a speed range")
     S = acceleration_psd(model, f, v / 3.6, pts, track=args.irregularity)[0]
     if args.json:
         print(json.dumps({**_header(model), "speed_kmh": float(v[0]), "irregularity": args.irregularity,
