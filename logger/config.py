@@ -77,6 +77,10 @@ class DaqConfig:
     sample_rate_hz: float = 2000.0
     buffer_seconds: float = 10.0
     block_seconds: float = 0.1
+    # Over the NI gRPC Device Server each read is a network round trip costing ~1 ms of host CPU
+    # whatever its size (benchmarks/bench_paced_cpu.py), so remote reads are longer: 0.5 s keeps
+    # 4 × 50 kS/s under 2 % of a core. A kill -9 loses at most recorder.flush_seconds + a block.
+    grpc_block_seconds: float = 0.5
     # No samples for this long (and no error) → the task is restarted as after a device loss.
     watchdog_seconds: float = 2.0
     # IEPE bias and AC coupling settle after every start and replug (SETTLING events): a 12 V bias
@@ -293,8 +297,9 @@ def validate(cfg: RecordingConfig) -> None:
                 raise ConfigError(f"channels[{i}].{corner}: {getattr(ch, corner)} Hz is not a low-frequency corner (0 = none)")
     if not cfg.daq.sample_rate_hz > 0:
         raise ConfigError(f"daq.sample_rate_hz: must be > 0, got {cfg.daq.sample_rate_hz}")
-    if not 0 < cfg.daq.block_seconds <= 1.0:
-        raise ConfigError(f"daq.block_seconds: must be in (0, 1], got {cfg.daq.block_seconds}")
+    for field in ("block_seconds", "grpc_block_seconds"):
+        if not 0 < getattr(cfg.daq, field) <= 1.0:
+            raise ConfigError(f"daq.{field}: must be in (0, 1], got {getattr(cfg.daq, field)}")
     if not cfg.recorder.part_minutes > 0:
         raise ConfigError(f"recorder.part_minutes: must be > 0, got {cfg.recorder.part_minutes}")
     if not 0 < cfg.recorder.flush_seconds <= 1.0:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -355,6 +356,16 @@ class NidaqSource:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @property
+    def block_seconds(self) -> float:
+        """Samples per read ÷ rate: ``daq.grpc_block_seconds`` over gRPC, else ``daq.block_seconds``.
+
+        A read through the gRPC Device Server is a network round trip whose CPU cost hardly
+        depends on its size, so remote reads are longer.
+        """
+        remote = self._conn is not None and self._conn.channel is not None
+        return self.cfg.daq.grpc_block_seconds if remote else self.cfg.daq.block_seconds
+
     def input_range_ms2(self, ch) -> float:
         """±range of a channel: ``range_ms2`` when set, else the module's ±5 V ÷ sensitivity
         (less 0.01 %, so that rounding in the driver's own unit conversion cannot exceed 5 V)."""
@@ -560,7 +571,7 @@ class NidaqSource:
                     current_excit_val=ch.iepe_current_a,
                 )
             rate = cfg.daq.sample_rate_hz
-            n = max(1, int(round(rate * cfg.daq.block_seconds)))
+            n = max(1, int(round(rate * self.block_seconds)))
             # The buffer: a whole multiple of the block (DAQmx refuses an every-N interval that
             # does not divide the buffer on USB bulk/DMA, −200877; reads stay aligned), ≥ 2 blocks.
             buf = max(2, -(-int(round(rate * cfg.daq.buffer_seconds)) // n)) * n
@@ -588,7 +599,7 @@ class NidaqSource:
             self._n = n
             self._buffer_samples = buf
             # Room for a catch-up read of up to 1 s (or the whole buffer) at once.
-            self._max_blocks = max(1, min(buf // n, int(round(1.0 / cfg.daq.block_seconds))))
+            self._max_blocks = max(1, min(buf // n, int(round(1.0 / self.block_seconds))))
             # One flat array: a read of k samples uses its C-contiguous prefix viewed as
             # (channels, k) — the local driver's ctypes interface requires contiguous arrays.
             self._flat = np.zeros(len(cfg.channels) * n * self._max_blocks)
@@ -659,6 +670,7 @@ class NidaqSource:
                 "held_back_s": f"{self._held_back_s:.1f}",
                 "input_delay_ns": str(self._delay_ns),
                 "grpc_fast_copy": str(self._fast_copy).lower(),
+                "read_block_samples": str(self._n),
             })
         return rep
 
@@ -702,14 +714,17 @@ class NidaqSource:
         n = self._n
         blocks = 1
         self._reads += 1
-        if self._reads % self._max_blocks == 0 or self._catch_up:
-            # Once a second (and after a gap) read every whole block waiting, in one call.
+        if self._catch_up:
+            # Behind the clock (the last read returned at once, or after a gap): read every whole
+            # block waiting, in one call. Caught up, a read waits for its block and no attribute
+            # is read (each is a round trip over gRPC).
             self._catch_up = False
             blocks = max(1, min(self._max_blocks, self._task.in_stream.avail_samp_per_chan // n))
         # Blocking read with a short timeout so that stop() is answered; consecutive timeouts
         # add up to the watchdog (no data for daq.watchdog_seconds → restart the task).
         timeout = min(0.5, self.cfg.daq.watchdog_seconds) + n / self._rate
         buf = self._view(n * blocks)
+        called = time.monotonic()
         try:
             got = self._reader.read_many_sample(buf, n * blocks, timeout=timeout)
         except errors.DaqReadError as exc:
@@ -725,6 +740,8 @@ class NidaqSource:
             return
         self._silent_for = 0.0
         arrival = host_time_ns()
+        # Samples were already waiting if the read returned in under a quarter of its length.
+        self._catch_up = time.monotonic() - called < 0.25 * got / self._rate
         for k in range(0, got, n):
             self._emit(buf[:, k:k + n], arrival if k + n >= got else arrival - int((got - k - n) / self._rate * 1e9))
 

@@ -629,8 +629,11 @@ class Recorder:
             self._tap_call(tap, "block", b)
         if failed is not None:
             raise failed
-        # Running 1-s r.m.s. of the first channel for the status line.
-        self._rms_window.append((b.n_samples, float(np.dot(b.samples[0].astype(np.float64), b.samples[0]))))
+        # Running 1-s r.m.s. of the first channel for the status line. A ufunc sum, not np.dot:
+        # BLAS (OpenBLAS) runs a dot of >~10^4 elements on worker threads that then spin, which
+        # cost ~40 % of a core at 0.25-s blocks of 50 kS/s (benchmarks/bench_paced_cpu.py).
+        first = b.samples[0].astype(np.float64)
+        self._rms_window.append((b.n_samples, float(np.sum(first * first))))
         while sum(n for n, _ in self._rms_window) - self._rms_window[0][0] >= self._rate:
             self._rms_window.popleft()
 

@@ -37,13 +37,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from processing import AnalysisError
+
+from .params import read_param_toml
 
 __all__ = [
     "BAR_MODELS",
@@ -206,21 +206,7 @@ def builtin_bar_sets() -> dict[str, str]:
 def load_bar_params(source: str | Path = "reference", overrides: Mapping[str, float] | None = None) -> BarParams:
     """Load the bar parameters: the built-in ``"reference"`` set (the thesis's bars, chapters
     6–7) or a TOML file with a ``[bars]`` section; ``overrides`` replace single values."""
-    sets = builtin_bar_sets()
-    if isinstance(source, str) and source in sets:
-        text = resources.files("processing.model").joinpath("params", sets[source]).read_text(encoding="utf-8")
-        name = source
-    else:
-        path = Path(source)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise AnalysisError(f"cannot read bar parameter file {path}: {exc.strerror or exc}") from None
-        name = path.stem
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise AnalysisError(f"bar parameter file {source}: invalid TOML: {exc}") from None
+    doc, name = read_param_toml(source, builtin_bar_sets(), "bar parameter")
     sec = doc.get("bars")
     if not isinstance(sec, dict):
         raise AnalysisError(f"bar parameter file {source} has no [bars] section")

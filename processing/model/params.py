@@ -118,8 +118,9 @@ def builtin_param_sets() -> dict[str, str]:
     return {"reference": "reference.toml", "series_21_76": "series_21_76.toml"}
 
 
-def _read_toml(source: str | Path) -> tuple[dict, str]:
-    sets = builtin_param_sets()
+def read_param_toml(source: str | Path, sets: Mapping[str, str], what: str = "parameter") -> tuple[dict, str]:
+    """The TOML document of a built-in set (a name of ``sets`` → its resource file in
+    ``processing/model/params``) or of a file, and the set's name; one-line errors name ``what``."""
     if isinstance(source, str) and source in sets:
         text = resources.files("processing.model").joinpath("params", sets[source]).read_text(encoding="utf-8")
         name = source
@@ -128,12 +129,16 @@ def _read_toml(source: str | Path) -> tuple[dict, str]:
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
-            raise AnalysisError(f"cannot read parameter file {path}: {exc.strerror or exc}") from None
+            raise AnalysisError(f"cannot read {what} file {path}: {exc.strerror or exc}") from None
         name = path.stem
     try:
         return tomllib.loads(text), name
     except tomllib.TOMLDecodeError as exc:
-        raise AnalysisError(f"parameter file {source}: invalid TOML: {exc}") from None
+        raise AnalysisError(f"{what} file {source}: invalid TOML: {exc}") from None
+
+
+def _read_toml(source: str | Path) -> tuple[dict, str]:
+    return read_param_toml(source, builtin_param_sets())
 
 
 def load_params(source: str | Path = "reference", overrides: Mapping[str, float] | None = None) -> VehicleParams:

@@ -20,7 +20,8 @@ def make_cfg(n_channels: int = 4, rate: float = 2000.0, buffer_s: float = 10.0, 
                                           sensor_serial=f"SN{100 + i}"), **channel_overrides)
         for i in range(n_channels)
     )
-    return RecordingConfig(daq=DaqConfig(sample_rate_hz=rate, buffer_seconds=buffer_s, block_seconds=block_s),
+    return RecordingConfig(daq=DaqConfig(sample_rate_hz=rate, buffer_seconds=buffer_s, block_seconds=block_s,
+                                         grpc_block_seconds=block_s),
                            channels=chans)
 
 

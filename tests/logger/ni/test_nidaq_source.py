@@ -251,3 +251,28 @@ def test_fast_grpc_copy_gives_what_nidaqmx_own_copy_gives():
     fast(strided, field)
     fast.original(strided_ref, field)
     assert np.array_equal(strided, strided_ref)
+
+
+def test_grpc_reads_are_grpc_block_seconds_long_and_read_no_attribute_once_caught_up(fake_server, ni):
+    # A remote read costs ~1 ms of CPU whatever its size: over gRPC the block is
+    # daq.grpc_block_seconds (here 0.25 s, the local block_seconds 0.1 s), and a reader that
+    # keeps up asks no avail_samp_per_chan (one more round trip) per read.
+    import dataclasses
+
+    server = fake_server()
+    cfg = ni.make_cfg()
+    cfg = dataclasses.replace(cfg, daq=dataclasses.replace(cfg.daq, block_seconds=0.1, grpc_block_seconds=0.25))
+    src = _open(server, cfg)
+    assert src.block_seconds == 0.25
+    calls_before = len(server.calls)
+    items = ni.collect(src, 3.2)
+    blocks = ni.blocks_of(items)
+    assert len(blocks) >= 10 and all(b.samples.shape == (4, 500) for b in blocks)
+    assert [b.first_sample_index for b in blocks] == list(range(0, 500 * len(blocks), 500))
+    ni.assert_bit_identical(server, blocks)
+    during = server.calls[calls_before:]
+    reads = during.count("ReadAnalogF64")
+    assert len(blocks) - 1 <= reads <= len(blocks) + 1  # one read per block
+    # The bursty USB delivery may leave a block waiting now and then (a catch-up query each).
+    assert during.count("GetReadAttributeUInt32") <= 0.1 * reads  # the old once-a-second query: 0.25
+    assert src.clock_report()["read_block_samples"] == "500"
