@@ -297,9 +297,9 @@ def validate(cfg: RecordingConfig) -> None:
                 raise ConfigError(f"channels[{i}].{corner}: {getattr(ch, corner)} Hz is not a low-frequency corner (0 = none)")
     if not cfg.daq.sample_rate_hz > 0:
         raise ConfigError(f"daq.sample_rate_hz: must be > 0, got {cfg.daq.sample_rate_hz}")
-    for field in ("block_seconds", "grpc_block_seconds"):
-        if not 0 < getattr(cfg.daq, field) <= 1.0:
-            raise ConfigError(f"daq.{field}: must be in (0, 1], got {getattr(cfg.daq, field)}")
+    for name in ("block_seconds", "grpc_block_seconds"):
+        if not 0 < getattr(cfg.daq, name) <= 1.0:
+            raise ConfigError(f"daq.{name}: must be in (0, 1], got {getattr(cfg.daq, name)}")
     if not cfg.recorder.part_minutes > 0:
         raise ConfigError(f"recorder.part_minutes: must be > 0, got {cfg.recorder.part_minutes}")
     if not 0 < cfg.recorder.flush_seconds <= 1.0:
