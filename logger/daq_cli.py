@@ -8,9 +8,7 @@ stderr says why, and the serial ports are listed either way.
 from __future__ import annotations
 
 import os
-import signal
 import sys
-import threading
 
 from . import ConfigError
 
@@ -67,6 +65,7 @@ def cmd_sim_daq(args) -> int:
         return serve(args)
     from .daq_source import fake_options
     from .sim_daq import FakeDaqServer
+    from .sim_daq.service import serve_until_signal
 
     if not 0 <= args.listen_port < 65536:
         raise ConfigError(f"sim-daq --listen-port {args.listen_port}: not a TCP port")
@@ -82,23 +81,7 @@ def cmd_sim_daq(args) -> int:
         server.start()
     except (OSError, RuntimeError) as exc:
         raise ConfigError(f"sim-daq: {exc}") from None
-    done = threading.Event()
-
-    def on_signal(signum, frame):
-        done.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(f"grpc://{server.address}", flush=True)
-    print(f"fake NI gRPC Device Server ({server.bench.description}) on {server.address}; Ctrl-C to stop",
-          file=sys.stderr, flush=True)
-    try:
-        while not done.wait(0.5):
-            pass
-    finally:
-        server.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
-    return 0
+    return serve_until_signal(server, f"fake NI gRPC Device Server ({server.bench.description})")
 
 
 def _serial_ports() -> list[str] | None:

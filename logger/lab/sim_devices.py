@@ -36,13 +36,22 @@ import math
 import os
 import threading
 import time
-from concurrent import futures
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
+from ..sim_daq.errors import (ATTRIBUTE_NOT_SUPPORTED, CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK,
+                              CAN_NOT_PERFORM_OP_WHEN_NO_DEV_IN_TASK, CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING,
+                              CHAN_NOT_IN_TASK, ERROR_STRINGS, GEN_STOPPED_TO_PREVENT_REGEN, INPUT_FIFO_OVERFLOW,
+                              INVALID_AO_DATA_WRITE, INVALID_ATTRIBUTE_VALUE, INVALID_DEVICE_ID, INVALID_TASK,
+                              MULTI_CHAN_TYPES_IN_TASK, NO_MORE_SPACE, OUTPUT_BUFFER_EMPTY, PHYS_CHAN_MEAS_TYPE,
+                              PHYSICAL_CHAN_DOES_NOT_EXIST, RESOURCE_RESERVED, RUNTIME_ABORTED_ROUTING,
+                              SAMPLES_CAN_NOT_YET_BE_WRITTEN, SAMPLES_NO_LONGER_AVAILABLE,
+                              SAMPLES_NOT_YET_AVAILABLE, TRIG_LINE_NOT_FOUND_ROUTING)
+from ..sim_daq.errors import DaqmxFailure as _Failure
+from ..sim_daq.service import DaqmxService, ServerGoing, serve_until_signal
 from .bench import THESIS_BENCH, BenchParams, BenchSimulator
 from .config import NI9219_CONVERSION_S, NI9234_RATES_HZ
 
@@ -53,34 +62,6 @@ FAST_SPEEDUP = 100.0
 PHYSICS_RATE_HZ = 4096.0  # the bench is stepped at this rate (force/accel consistent to < 1e-4 at 20 Hz)
 IDLE_SKIP_S = 20.0
 START_TRIGGER = "/cDAQ1/ao/StartTrigger"
-
-# DAQmx error codes (nidaqmx.error_codes.DAQmxErrors names)
-INVALID_ATTRIBUTE_VALUE = -200077
-PHYSICAL_CHAN_DOES_NOT_EXIST = -200170
-INVALID_DEVICE_ID = -200220
-INVALID_TASK = -200088
-SAMPLES_NO_LONGER_AVAILABLE = -200279
-SAMPLES_NOT_YET_AVAILABLE = -200284
-GEN_STOPPED_TO_PREVENT_REGEN = -200290
-SAMPLES_CAN_NOT_YET_BE_WRITTEN = -200292
-NO_MORE_SPACE = -200293
-ATTRIBUTE_NOT_SUPPORTED = -200452  # "Specified property is not supported by the device or is not applicable to the task"
-INPUT_FIFO_OVERFLOW = -200361
-
-MESSAGES = {
-    INVALID_ATTRIBUTE_VALUE: "Requested value is not a supported value for this property.",
-    PHYSICAL_CHAN_DOES_NOT_EXIST: "Physical channel specified does not exist on this device.",
-    INVALID_DEVICE_ID: "Device identifier is invalid.",
-    INVALID_TASK: "Task specified is invalid or does not exist.",
-    SAMPLES_NO_LONGER_AVAILABLE: "Attempted to read samples that are no longer available.",
-    SAMPLES_NOT_YET_AVAILABLE: "Some or all of the samples requested have not yet been acquired.",
-    GEN_STOPPED_TO_PREVENT_REGEN: "The generation has stopped to prevent the regeneration of old samples. "
-    "Your application was unable to write samples to the background buffer fast enough to prevent old samples "
-    "from being regenerated.",
-    SAMPLES_CAN_NOT_YET_BE_WRITTEN: "Some or all of the samples to write could not be written to the buffer yet.",
-    ATTRIBUTE_NOT_SUPPORTED: "Specified property is not supported by the device or is not applicable to the task.",
-    INPUT_FIFO_OVERFLOW: "Onboard device memory overflow.",
-}
 
 MS2 = 12470  # AccelUnits.METERS_PER_SECOND_SQUARED
 MILLIVOLTS_PER_G = 12509
@@ -103,12 +84,6 @@ class ReadFault:
     at_s: float
     task_kind: str = "accel"
     code: int = INPUT_FIFO_OVERFLOW
-
-
-class _Failure(Exception):
-    def __init__(self, code: int, message: str = ""):
-        super().__init__(message or MESSAGES.get(code, f"DAQmx error {code}"))
-        self.code = code
 
 
 @dataclass
@@ -400,18 +375,16 @@ class _Task:
         return self.chans[0].phys.partition("/")[0] if self.chans else ""
 
 
-class LabFakeServer:
-    """A fake NI gRPC Device Server serving :class:`BenchHardware` on 127.0.0.1."""
+class LabFakeServer(DaqmxService):
+    """A fake NI gRPC Device Server serving :class:`BenchHardware` on 127.0.0.1 (the service,
+    its error answers and UNIMPLEMENTED for what it does not implement: :mod:`logger.sim_daq.service`)."""
 
     def __init__(self, port: int = 0, *, hardware: BenchHardware | None = None, faults=(), **hw_kwargs):
-        self._port = port
+        super().__init__(port, max_workers=16)
         self.hw = hardware or BenchHardware(**hw_kwargs)
         self.faults = list(faults)
         self._tasks: dict[int, _Task] = {}
         self._next = 1
-        self._server: Any = None
-        self.address = ""
-        self.calls: list[str] = []
         self._going = False
         self.hw.throttle = self._clock_bound
 
@@ -429,80 +402,19 @@ class LabFakeServer:
                 bounds.append(t.t0 + (t.read_pos + t.buffer // 2) / t.rate)
         return min(bounds) if bounds else None
 
-    # -- lifecycle --
-    def start(self) -> "LabFakeServer":
-        import grpc
+    # -- the service's hooks --
+    def _before_call(self) -> None:
+        if self._going:
+            raise ServerGoing()
 
-        from ..nidaq import grpc_stubs
-
-        pb2, _, session_pb2 = grpc_stubs()
-        self._pb2, self._session_pb2 = pb2, session_pb2
-        service = pb2.DESCRIPTOR.services_by_name["NiDAQmx"]
-        handlers = {}
-        for m in service.methods:
-            req, resp = getattr(pb2, m.input_type.name), getattr(pb2, m.output_type.name)
-            impl = getattr(self, "_rpc_" + m.name, None)
-            if m.server_streaming:
-                handlers[m.name] = grpc.unary_stream_rpc_method_handler(
-                    self._stream(m.name), request_deserializer=req.FromString, response_serializer=resp.SerializeToString)
-            else:
-                handlers[m.name] = grpc.unary_unary_rpc_method_handler(
-                    self._unary(m.name, impl, resp), request_deserializer=req.FromString,
-                    response_serializer=resp.SerializeToString)
-        self._server = grpc.server(futures.ThreadPoolExecutor(max_workers=16), options=[("grpc.so_reuseport", 0)])
-        self._server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(service.full_name, handlers),))
-        port = self._server.add_insecure_port(f"127.0.0.1:{self._port}")
-        if port == 0:
-            raise OSError(f"cannot listen on 127.0.0.1:{self._port}")
-        self.address = f"127.0.0.1:{port}"
-        self._server.start()
-        return self
-
-    def stop(self, grace: float = 0.5) -> None:
-        self._going = True
-        if self._server is not None:
-            self._server.stop(grace=grace).wait()
-            self._server = None
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
-
-    def _unary(self, name, impl, resp_cls):
-        def handler(request, context):
-            self.calls.append(name)
-            if impl is None:
-                return resp_cls()
-            import grpc
-
-            if self._going:
-                context.abort(grpc.StatusCode.UNAVAILABLE, "server shutting down")
-            try:
-                out = impl(request)
-                self._heartbeat()
-                return out
-            except _Failure as f:
-                self._heartbeat()
-                context.set_trailing_metadata((("ni-error", str(f.code)),))
-                context.abort(grpc.StatusCode.UNKNOWN, str(f))
-
-        return handler
-
-    def _heartbeat(self) -> None:
+    def _after_call(self) -> None:
         hw = self.hw
         if hw.state_file is not None and time.monotonic() - hw._last_save > 0.02:
             with hw.lock:
                 hw._save_state()
 
-    def _stream(self, name):
-        def handler(request, context):
-            self.calls.append(name)
-            context.send_initial_metadata(())
-            return iter(())
-
-        return handler
+    def _on_stop(self) -> None:
+        self._going = True
 
     # -- helpers --
     def _task(self, session) -> _Task:
@@ -516,7 +428,7 @@ class LabFakeServer:
             return None
         m = self.hw.modules.get(name)
         if m is None:
-            raise _Failure(INVALID_DEVICE_ID, f"{MESSAGES[INVALID_DEVICE_ID]}\nDevice Specified: {name}")
+            raise _Failure(INVALID_DEVICE_ID, f"Device Specified: {name}")
         return m
 
     def _phys(self, phys: str, kind: str) -> _Module:
@@ -524,11 +436,11 @@ class LabFakeServer:
         m = self._device(dev)
         chans = () if m is None else (m.ao if kind == "ao" else m.ai)
         if phys not in chans:
-            raise _Failure(PHYSICAL_CHAN_DOES_NOT_EXIST, f"{MESSAGES[PHYSICAL_CHAN_DOES_NOT_EXIST]}\nPhysical Channel Name: {phys}")
+            raise _Failure(PHYSICAL_CHAN_DOES_NOT_EXIST, f"Physical Channel Name: {phys}")
         return m
 
     def _bad(self, prop: str, value, chan: str = "") -> _Failure:
-        return _Failure(INVALID_ATTRIBUTE_VALUE, f"{MESSAGES[INVALID_ATTRIBUTE_VALUE]}\nProperty: {prop}\n"
+        return _Failure(INVALID_ATTRIBUTE_VALUE, f"Property: {prop}\n"
                                                  f"Requested Value: {value}\nChannel Name: {chan}")
 
     # -- system and devices --
@@ -566,7 +478,7 @@ class LabFakeServer:
         return self._pb2.GetDeviceAttributeBoolResponse(value=req.attribute_raw == 0x22CA)  # IsSimulated
 
     def _rpc_GetErrorString(self, req):
-        return self._pb2.GetErrorStringResponse(error_string=MESSAGES.get(req.error_code, ""))
+        return self._pb2.GetErrorStringResponse(error_string=ERROR_STRINGS.get(req.error_code, ""))
 
     def _rpc_ResetDevice(self, req):
         m = self._device(req.device_name)
@@ -582,7 +494,7 @@ class LabFakeServer:
     def _rpc_CreateWatchdogTimerTaskEx(self, req):
         # NI: the watchdog timer is in the NI-DAQmx API for the cDAQ-9185/9189, X Series and some
         # industrial DIO boards — not for the USB cDAQ-9174.
-        raise _Failure(ATTRIBUTE_NOT_SUPPORTED, f"{MESSAGES[ATTRIBUTE_NOT_SUPPORTED]}\nProperty: Watchdog timer\n"
+        raise _Failure(ATTRIBUTE_NOT_SUPPORTED, f"Property: Watchdog timer\n"
                                                 f"Device: {req.device_name} (cDAQ-9174)")
 
     _rpc_CreateWatchdogTimerTask = _rpc_CreateWatchdogTimerTaskEx
@@ -607,14 +519,13 @@ class LabFakeServer:
     def _mixed(self, t: _Task, module: _Module) -> None:
         if t.chans and t.module != module.name and {t.module, module.name} & {"cDAQ1Mod3"}:
             # The 9219 converts on its own timing: it cannot share a task with the 9234.
-            raise _Failure(-200559, "Task cannot contain a channel with the specified channel type, because the task "
-                                    f"already contains channels with a different channel type ({module.product}).")
+            raise _Failure(MULTI_CHAN_TYPES_IN_TASK, f"Device: {module.product}")
 
     def _rpc_CreateAIAccelChan(self, req):
         t = self._task(req.task)
         m = self._phys(req.physical_channel, "ai")
         if m.product != "NI 9234":
-            raise _Failure(-200431, f"Measurement type not supported by the channel (accelerometer on {m.product}).")
+            raise _Failure(PHYS_CHAN_MEAS_TYPE, f"Measurement type: accelerometer\nDevice: {m.product}")
         self._mixed(t, m)
         if req.current_excit_source_raw != INTERNAL or abs(req.current_excit_val - 0.002) > 1e-9:
             raise self._bad("AI.Excit.Val", req.current_excit_val, req.physical_channel)
@@ -632,7 +543,7 @@ class LabFakeServer:
         t = self._task(req.task)
         m = self._phys(req.physical_channel, "ai")
         if m.product != "NI 9219":
-            raise _Failure(-200431, f"Measurement type not supported by the channel (bridge on {m.product}).")
+            raise _Failure(PHYS_CHAN_MEAS_TYPE, f"Measurement type: bridge\nDevice: {m.product}")
         self._mixed(t, m)
         ch = req.physical_channel
         if req.bridge_config_raw != FULL_BRIDGE:
@@ -665,14 +576,14 @@ class LabFakeServer:
         for c in t.chans:
             if name in ("", c.name, c.phys):
                 return c
-        raise _Failure(-200486, f"Specified channel is not in the task.\nChannel Name: {name}")
+        raise _Failure(CHAN_NOT_IN_TASK, f"Channel Name: {name}")
 
     def _rpc_SetChanAttributeInt32(self, req):
         t = self._task(req.task)
         c = self._chan(t, req.channel)
         if req.attribute_raw == 0x29F9:
             if c.kind != "force" or req.value_raw not in ADC_MODES:
-                raise _Failure(ATTRIBUTE_NOT_SUPPORTED, f"{MESSAGES[ATTRIBUTE_NOT_SUPPORTED]}\nProperty: AI.ADCTimingMode")
+                raise _Failure(ATTRIBUTE_NOT_SUPPORTED, "Property: AI.ADCTimingMode")
             c.adc_mode = ADC_MODES[req.value_raw]
         return self._pb2.SetChanAttributeInt32Response()
 
@@ -704,7 +615,7 @@ class LabFakeServer:
     def _rpc_PerformBridgeOffsetNullingCalEx(self, req):
         t = self._task(req.task)
         if t.started:
-            raise _Failure(-200479, "Specified operation cannot be performed while the task is running.")
+            raise _Failure(CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING)
         now = self.hw.now()
         times = np.linspace(max(0.0, now - 0.49), now, 50)
         for c in t.chans:
@@ -716,7 +627,7 @@ class LabFakeServer:
     def _rpc_PerformBridgeShuntCalEx(self, req):
         t = self._task(req.task)
         if t.started:
-            raise _Failure(-200479, "Specified operation cannot be performed while the task is running.")
+            raise _Failure(CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING)
         for c in t.chans:
             if c.kind == "force" and req.channel in ("", c.name, c.phys):
                 r = req.bridge_resistance if req.bridge_resistance > 0 else c.bridge_ohm
@@ -730,7 +641,7 @@ class LabFakeServer:
     def _rpc_CfgSampClkTiming(self, req):
         t = self._task(req.task)
         if not t.chans:
-            raise _Failure(-200478, "Specified operation cannot be performed when there are no channels in the task.")
+            raise _Failure(CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK)
         kind = t.chans[0].kind
         rate = req.rate
         if kind == "accel":
@@ -740,7 +651,7 @@ class LabFakeServer:
         elif kind == "force":
             fmax = min(1.0 / NI9219_CONVERSION_S[c.adc_mode] for c in t.chans)
             if req.rate > fmax * (1 + 1e-9):
-                raise _Failure(INVALID_ATTRIBUTE_VALUE, f"{MESSAGES[INVALID_ATTRIBUTE_VALUE]}\nProperty: SampClk.Rate\n"
+                raise _Failure(INVALID_ATTRIBUTE_VALUE, f"Property: SampClk.Rate\n"
                                                         f"Requested Value: {req.rate:g}\nMaximum Value: {fmax:g}")
         elif req.rate > 100_000:
             raise self._bad("SampClk.Rate", req.rate)
@@ -765,8 +676,7 @@ class LabFakeServer:
     def _rpc_CfgDigEdgeStartTrig(self, req):
         t = self._task(req.task)
         if req.trigger_source != START_TRIGGER:
-            raise _Failure(-89125, f"Source terminal to be routed could not be found on the device.\n"
-                                   f"Terminal: {req.trigger_source}")
+            raise _Failure(TRIG_LINE_NOT_FOUND_ROUTING, f"Terminal: {req.trigger_source}")
         t.trigger = req.trigger_source
         return self._pb2.CfgDigEdgeStartTrigResponse()
 
@@ -806,10 +716,10 @@ class LabFakeServer:
         data = np.asarray(req.write_array, float)
         ao = [c for c in t.chans if c.kind == "ao"]
         if not ao or len(ao) != 1:
-            raise _Failure(-200477, "Write cannot be performed, because the task contains no output channels (or several).")
+            raise _Failure(CAN_NOT_PERFORM_OP_WHEN_NO_DEV_IN_TASK, "Write: the task contains no output channel (or several).")
         c = ao[0]
         if np.any(data > c.max_val * (1 + 1e-9)) or np.any(data < c.min_val * (1 + 1e-9)):
-            raise _Failure(-200561, f"Attempted writing analog data that is too large or too small.\nChannel Name: {c.name}")
+            raise _Failure(INVALID_AO_DATA_WRITE, f"Channel Name: {c.name}")
         with self.hw.lock:
             self.hw._check_underflow(self.hw.now())
             if t.error:
@@ -820,11 +730,11 @@ class LabFakeServer:
                     self.hw.ao_hold(float(data[-1]), "on-demand write")
                 return self._pb2.WriteAnalogF64Response(samps_per_chan_written=len(data))
             if t.regen != DONT_ALLOW_REGENERATION:
-                raise _Failure(-200462, "Generation cannot be started, because regeneration is allowed with a "
-                                        "streaming application (the lab acquisition writes non-regeneratively).")
+                raise _Failure(OUTPUT_BUFFER_EMPTY, "Regeneration is allowed with a streaming application (the lab "
+                                                    "acquisition writes non-regeneratively).")
             if t.segment is None:
                 if sum(len(p) for p in t.pending) + len(data) > max(t.buffer, 1):
-                    raise _Failure(NO_MORE_SPACE, "There is no space in the buffer for the samples written before start.")
+                    raise _Failure(NO_MORE_SPACE, "Written before start.")
                 t.pending.append(data.copy())
                 self.hw.ao_last_written_v = float(data[-1]) if len(data) else self.hw.ao_last_written_v
             else:
@@ -840,9 +750,9 @@ class LabFakeServer:
         t = self._task(req.task)
         c = next((c for c in t.chans if c.kind == "ao"), None)
         if c is None or t.timed:
-            raise _Failure(-200477, "Write cannot be performed, because the task contains no output channels.")
+            raise _Failure(CAN_NOT_PERFORM_OP_WHEN_NO_DEV_IN_TASK, "Write: the task contains no output channel.")
         if not c.min_val <= req.value <= c.max_val:
-            raise _Failure(-200561, "Attempted writing analog data that is too large or too small.")
+            raise _Failure(INVALID_AO_DATA_WRITE)
         self._own(t)
         self.hw.ao_hold(req.value, "on-demand write")
         return self._pb2.WriteAnalogScalarF64Response()
@@ -850,7 +760,7 @@ class LabFakeServer:
     def _own(self, t: _Task) -> None:
         owner = self.hw.task_owner
         if owner is not None and owner is not t and owner.started and not owner.cleared and owner.segment is not None and owner.segment.end_t is None:
-            raise _Failure(-50103, "The specified resource is reserved. The operation could not be completed as specified.")
+            raise _Failure(RESOURCE_RESERVED)
         self.hw.task_owner = t
 
     def _rpc_StartTask(self, req):
@@ -861,7 +771,7 @@ class LabFakeServer:
                 if t.timed:
                     self._own(t)
                     if not t.pending:
-                        raise _Failure(-200462, "Generation cannot be started, because the output buffer is empty.")
+                        raise _Failure(OUTPUT_BUFFER_EMPTY)
                     t.t0 = now
                     t.segment = self.hw.ao_start(now, t.rate, np.concatenate(t.pending))
                     t.pending = []
@@ -926,7 +836,7 @@ class LabFakeServer:
             raise _Failure(INVALID_ATTRIBUTE_VALUE, "Buffer is too small to fit read data.")
         while True:
             if self._going:
-                raise _Failure(-88709, "The device server went away.")
+                raise _Failure(RUNTIME_ABORTED_ROUTING, "The device server went away.")
             if t.cleared or not (t.started or t.armed):
                 raise _Failure(INVALID_TASK)
             acquired = self._acquired(t)
@@ -964,9 +874,6 @@ class LabFakeServer:
 
 def serve(args) -> int:
     """``carbody sim-daq --lab [--bars] [--fast] [--state FILE] [--port P]``: serve until Ctrl-C/SIGTERM."""
-    import signal
-    import sys
-
     from .. import ConfigError
 
     port = getattr(args, "listen_port", None)
@@ -979,17 +886,7 @@ def serve(args) -> int:
         server.start()
     except (OSError, RuntimeError) as exc:
         raise ConfigError(f"sim-daq: cannot listen on 127.0.0.1:{port} ({exc})") from None
-    done = threading.Event()
-    old = {s: signal.signal(s, lambda *_: done.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(f"grpc://{server.address}", flush=True)
-    print(f"fake NI gRPC Device Server: simulated lab bench ({'with' if args.bars else 'without'} anti-bending bars"
-          f"{', clocks x%g' % FAST_SPEEDUP if args.fast else ''}; cDAQ-9174: NI 9234 cDAQ1Mod1, NI 9263 cDAQ1Mod2, "
-          f"NI 9219 cDAQ1Mod3) on {server.address}; Ctrl-C to stop", file=sys.stderr, flush=True)
-    try:
-        while not done.wait(0.5):
-            pass
-    finally:
-        server.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
-    return 0
+    return serve_until_signal(
+        server, f"fake NI gRPC Device Server: simulated lab bench ({'with' if args.bars else 'without'} anti-bending "
+        f"bars{', clocks x%g' % FAST_SPEEDUP if args.fast else ''}; cDAQ-9174: NI 9234 cDAQ1Mod1, NI 9263 cDAQ1Mod2, "
+        "NI 9219 cDAQ1Mod3)")

@@ -26,6 +26,19 @@ DEVICE_GUID_NOT_FOUND = -88705  # DRIVER_DEVICE_GUID_NOT_FOUND_ROUTING
 RUNTIME_ABORTED_ROUTING = -88709
 PAL_TRANSFER_ABORTED = -50405
 CANNOT_SET_PROPERTY_WHEN_TASK_RUNNING = -200557
+# What the lab bench's output and bridge tasks meet (logger.lab.sim_devices).
+GEN_STOPPED_TO_PREVENT_REGEN = -200290  # GEN_STOPPED_TO_PREVENT_REGEN_OF_OLD_SAMPLES
+SAMPLES_CAN_NOT_YET_BE_WRITTEN = -200292
+NO_MORE_SPACE = -200293
+ATTRIBUTE_NOT_SUPPORTED = -200452  # ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT
+MULTI_CHAN_TYPES_IN_TASK = -200559
+CHAN_NOT_IN_TASK = -200486
+CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING = -200479
+CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK = -200478
+CAN_NOT_PERFORM_OP_WHEN_NO_DEV_IN_TASK = -200477
+TRIG_LINE_NOT_FOUND_ROUTING = -89125
+INVALID_AO_DATA_WRITE = -200561
+OUTPUT_BUFFER_EMPTY = -200462
 
 ERROR_STRINGS = {
     SAMPLES_NO_LONGER_AVAILABLE: "Attempted to read samples that are no longer available. The requested "
@@ -51,6 +64,23 @@ ERROR_STRINGS = {
     RUNTIME_ABORTED_ROUTING: "The device has been removed or is no longer responding.",
     PAL_TRANSFER_ABORTED: "Transfer aborted. The operation was canceled by the system or by a device removal.",
     CANNOT_SET_PROPERTY_WHEN_TASK_RUNNING: "Specified property cannot be set while the task is running.",
+    GEN_STOPPED_TO_PREVENT_REGEN: "The generation has stopped to prevent the regeneration of old samples. Your "
+    "application was unable to write samples to the background buffer fast enough to prevent old samples from "
+    "being regenerated.",
+    SAMPLES_CAN_NOT_YET_BE_WRITTEN: "Some or all of the samples to write could not be written to the buffer yet.",
+    NO_MORE_SPACE: "There is no space in the buffer for the samples written.",
+    ATTRIBUTE_NOT_SUPPORTED: "Specified property is not supported by the device or is not applicable to the task.",
+    MULTI_CHAN_TYPES_IN_TASK: "Task cannot contain a channel with the specified channel type, because the task "
+    "already contains channels with a different channel type.",
+    CHAN_NOT_IN_TASK: "Specified channel is not in the task.",
+    CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING: "Specified operation cannot be performed while the task is running.",
+    CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK: "Specified operation cannot be performed when there are no channels "
+    "in the task.",
+    CAN_NOT_PERFORM_OP_WHEN_NO_DEV_IN_TASK: "Specified operation cannot be performed when there are no devices in "
+    "the task.",
+    TRIG_LINE_NOT_FOUND_ROUTING: "Source terminal to be routed could not be found on the device.",
+    INVALID_AO_DATA_WRITE: "Attempted writing analog data that is too large or too small.",
+    OUTPUT_BUFFER_EMPTY: "Generation cannot be started, because the output buffer is empty.",
 }
 
 #: Codes ``--inject CODE:SAMPLE_INDEX`` accepts: what a bus-powered USB chassis on a laptop has

@@ -47,9 +47,8 @@ import math
 import random
 import threading
 import time
-from concurrent import futures
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -57,6 +56,7 @@ from . import errors as E
 from .catalogue import PRODUCTS, TRAIN_BENCH, Bench, ModuleSpec, module_spec, train_bench
 from .channels import CHANNEL_TYPES, COUPLING, VERIFIERS, Channel, expand_physical
 from .physics import Physics, TrainPhysics, default_waveform
+from .service import DaqmxService, GrpcStatus, ServerGoing
 
 log = logging.getLogger(__name__)
 
@@ -134,14 +134,8 @@ def coerce_9233_rate(rate_hz: float) -> float | None:
     return coerce_rate(rate_hz, spec.rates_hz)
 
 
-class _ServerGoing(Exception):
-    """The server is shutting down: in-flight calls end as UNAVAILABLE, as a real server's do."""
-
-
-class _GrpcStatus(Exception):
-    def __init__(self, code_name: str, message: str):
-        super().__init__(message)
-        self.code_name = code_name
+_ServerGoing = ServerGoing
+_GrpcStatus = GrpcStatus
 
 
 @dataclass
@@ -183,7 +177,7 @@ class _Task:
         return 1_000 if r <= 100 else 10_000 if r <= 10_000 else 100_000 if r <= 1_000_000 else 1_000_000
 
 
-class FakeDaqServer:
+class FakeDaqServer(DaqmxService):
     """A fake NI gRPC Device Server on 127.0.0.1. See the module docstring.
 
     ``bench``: the devices served (default: cDAQ-9171 + NI 9233 at ``cDAQ1Mod1``);
@@ -202,8 +196,7 @@ class FakeDaqServer:
                  chassis_serial: int = 0x01C0FFEE, bench: Bench | None = None, physics: Physics | None = None,
                  dead_channels=(), settling_tau_s: float | None = None, bursty: bool = True,
                  host: str = "127.0.0.1"):
-        self._port = port
-        self._host = host
+        super().__init__(port, host=host, max_workers=32)
         self.faults = list(faults)
         self.waveform = waveform or default_waveform(seed)
         self.rate_drift_ppm = float(rate_drift_ppm)
@@ -228,15 +221,11 @@ class FakeDaqServer:
         self._fired: set[int] = set()
         self.delivered: list[tuple[int, int]] = []  # (first device index, n) of every read
         self.skipped: list[tuple[int, int]] = []  # (first device index, n) skipped inside a task
-        self.calls: list[str] = []
-        self.unimplemented_calls: list[str] = []
         self.ao_last: dict[str, float] = {}  # physical channel → last value written (lab safety)
         self.extra_rpcs: dict[str, Callable] = {}
-        self._server: Any = None
         self._last_rate = 2000.0
         self._last_channels: list[Channel] = []
         self._shutting_down = False
-        self.address = ""
 
     # ---- extension -------------------------------------------------------------------------
     def rpc(self, name: str, impl: Callable) -> None:
@@ -244,54 +233,10 @@ class FakeDaqServer:
         self.extra_rpcs[name] = impl
 
     # ---- lifecycle -------------------------------------------------------------------------
-    def start(self) -> "FakeDaqServer":
-        import grpc
-
-        from ..nidaq import grpc_stubs
-
-        pb2, _pb2_grpc, session_pb2 = grpc_stubs()
-        self._pb2, self._session_pb2 = pb2, session_pb2
-        service = pb2.DESCRIPTOR.services_by_name["NiDAQmx"]
-        handlers = {}
-        for method in service.methods:
-            req_cls = getattr(pb2, method.input_type.name)
-            resp_cls = getattr(pb2, method.output_type.name)
-            impl = self._impl(method.name)
-            if method.server_streaming:
-                fn = self._wrap_stream(method.name, impl)
-                handlers[method.name] = grpc.unary_stream_rpc_method_handler(
-                    fn, request_deserializer=req_cls.FromString, response_serializer=resp_cls.SerializeToString)
-            else:
-                fn = self._wrap_unary(method.name, impl)
-                handlers[method.name] = grpc.unary_unary_rpc_method_handler(
-                    fn, request_deserializer=req_cls.FromString, response_serializer=resp_cls.SerializeToString)
-        # so_reuseport=0: a second server on the same port must fail to bind, not share it.
-        self._server = grpc.server(futures.ThreadPoolExecutor(max_workers=32), options=[("grpc.so_reuseport", 0), ("grpc.http2.max_frame_size", 1 << 20)])
-        self._server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(service.full_name, handlers),))
-        try:
-            port = self._server.add_insecure_port(f"{self._host}:{self._port}")
-        except RuntimeError:  # grpc ≥ 1.6x raises instead of returning 0
-            port = 0
-        if port == 0:
-            raise OSError(f"cannot listen on {self._host}:{self._port}: the port is in use (or not allowed)")
-        self.address = f"{self._host}:{port}"
-        self._server.start()
-        log.info("fake NI-DAQmx gRPC server on %s", self.address)
-        return self
-
-    def stop(self) -> None:
+    def _on_stop(self) -> None:
         with self._lock:
             self._shutting_down = True
             self._lock.notify_all()
-        if self._server is not None:
-            self._server.stop(grace=0.5).wait()
-            self._server = None
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
 
     # ---- truth ------------------------------------------------------------------------------
     @property
@@ -340,49 +285,6 @@ class FakeDaqServer:
         if name in CHANNEL_TYPES:
             return lambda req: self._create_channel(name, req)
         return getattr(self, "_rpc_" + name, None)
-
-    def _abort(self, context, exc):
-        import grpc
-
-        if isinstance(exc, _ServerGoing):
-            context.abort(grpc.StatusCode.UNAVAILABLE, "server shutting down")
-        if isinstance(exc, _GrpcStatus):
-            context.abort(getattr(grpc.StatusCode, exc.code_name), str(exc))
-        if isinstance(exc, E.Unimplemented):
-            context.abort(grpc.StatusCode.UNIMPLEMENTED, str(exc))
-        md = [("ni-error", str(exc.code))]
-        if exc.samps_per_chan_read is not None:
-            md.append(("ni-samps-per-chan-read", str(exc.samps_per_chan_read)))
-        context.set_trailing_metadata(tuple(md))
-        context.abort(grpc.StatusCode.UNKNOWN, str(exc))
-
-    def _unimplemented(self, name):
-        self.unimplemented_calls.append(name)
-        return E.Unimplemented(f"{name} is not implemented by carbody's fake NI-DAQmx server")
-
-    def _wrap_unary(self, name, impl):
-        def handler(request, context):
-            self.calls.append(name)
-            try:
-                if impl is None:
-                    raise self._unimplemented(name)
-                return impl(request)
-            except (_ServerGoing, _GrpcStatus, E.Unimplemented, E.DaqmxFailure) as exc:
-                self._abort(context, exc)
-
-        return handler
-
-    def _wrap_stream(self, name, impl):
-        def handler(request, context):
-            self.calls.append(name)
-            try:
-                if impl is None:
-                    raise self._unimplemented(name)
-                yield from impl(request, context)
-            except (_ServerGoing, _GrpcStatus, E.Unimplemented, E.DaqmxFailure) as exc:
-                self._abort(context, exc)
-
-        return handler
 
     def _now(self) -> int:
         return time.monotonic_ns()

@@ -18,3 +18,8 @@ def lab_server():
     yield make
     for s in servers:
         s.stop(grace=0.1)
+    # The fake answers UNIMPLEMENTED for what it does not implement: the lab acquisition must
+    # not depend on a call the fake cannot vouch for (it would pass only by leniency).
+    for s in servers:
+        assert s.unimplemented_calls == [], f"the lab acquisition called unimplemented RPCs: {s.unimplemented_calls}"
+

@@ -39,6 +39,7 @@ def sessions(tmp_path_factory):
     for bars, name, plan in ((False, "no_bars", PLAN_NO_BARS), (True, "bars", PLAN_BARS)):
         with LabFakeServer(0, hardware=BenchHardware(bars=bars, speedup=FAST_SPEEDUP)) as srv:
             out[name] = _run(tmp, srv, name, plan)
+            assert srv.unimplemented_calls == []  # nothing passed by the fake's leniency
     return out
 
 
