@@ -87,6 +87,11 @@ class AnalysisConfig:
     # over the higher of the minima either side, within its band): 10 dB, a tenfold PSD. On the
     # simulated train real bin peaks stand 10–40 dB, the filtered-out bending at 150–160 km/h 7.8.
     min_prominence_db: float = 10.0
+    # Segment length of the session modal identification's long Hann segments over contiguous
+    # runs of clean sequences (processing.modal.LongSegments): long enough to resolve the
+    # lightest damped mode (ζ 0.01 at 1.75 Hz: half-power width 0.035 Hz = 6 bins of 1/160 s).
+    # Runs shorter than this use their sequences' PSDs. 0: the sequences' PSDs only.
+    modal_segment_s: float = 160.0
     timezone: str = ""  # IANA zone of the report's local times ("" = the analysing machine's)
 
     def __post_init__(self) -> None:
@@ -112,7 +117,7 @@ def _validate_config(c: "AnalysisConfig") -> None:
         v = getattr(c, name)
         if not (finite(v) and v > 0):
             bad(name, "must be a number > 0", v)
-    for name in ("standstill_kmh", "clip_ms2", "bounce_fit_hz", "bending_fit_hz", "min_prominence_db"):
+    for name in ("standstill_kmh", "clip_ms2", "bounce_fit_hz", "bending_fit_hz", "min_prominence_db", "modal_segment_s"):
         v = getattr(c, name)
         if not (finite(v) and v >= 0):
             bad(name, "must be a number >= 0", v)
@@ -125,6 +130,9 @@ def _validate_config(c: "AnalysisConfig") -> None:
     if finite(c.sequence_s) and finite(c.df_hz) and c.sequence_s < 1.0 / c.df_hz - 1e-9:
         raise AnalysisError(f"analysis option sequence_s: {c.sequence_s:g} s is shorter than one PSD segment "
                             f"(1/df_hz = {1 / c.df_hz:g} s)")
+    if finite(c.modal_segment_s) and 0 < c.modal_segment_s < c.sequence_s:
+        raise AnalysisError(f"analysis option modal_segment_s: {c.modal_segment_s:g} s is shorter than a sequence "
+                            f"({c.sequence_s:g} s); use 0 for the sequences' own PSDs")
     if c.comfort_zone_s < 5.0:
         bad("comfort_zone_s", "must be at least one 5-s window", c.comfort_zone_s)
     for name in ("bounce_band_hz", "bending_band_hz", "rms_band_hz"):
@@ -321,7 +329,7 @@ class Analysis:
             "comfort_zones": [z.to_json() for z in self.zones],
             "traceability": self.traceability,
             "modes": [m.to_json() for m in self.modes],
-            "modal": {k: v for k, v in self.modal.items() if not isinstance(v, np.ndarray) and k != "fit"},
+            "modal": {k: v for k, v in self.modal.items() if not isinstance(v, np.ndarray) and k not in ("fit", "long_group")},
         }
 
 
@@ -470,6 +478,13 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
     total_blocks = recording.message_count(fmt.accel_topic(channel))
     tick = (lambda nb: progress(nb, total_blocks)) if progress else None
     sequences: list[Sequence] = []
+    long_acc = None
+    if cfg.modal_segment_s > 0:
+        from .modal import LongSegments, fit_range
+
+        top = max(fit_range(cfg.bounce_band_hz)[1], fit_range(cfg.bending_band_hz)[1]) + 1.0
+        long_acc = LongSegments(rate, cfg.modal_segment_s, min(top, rate / 2))
+    long_end = None  # sample index after the last sequence fed to the long segments
     for start_idx, start_t, fs, x, by_gap in sequence_spans(recording, channel, n_seq, tick):
         flags = []
         duration = len(x) / fs
@@ -532,6 +547,9 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
             _, azp = running_rms(y, fy, 5.0, 5.0)
             seq.a_zp_ms2 = [float(a) for a in azp]
         seq.psd = psd
+        if long_acc is not None and psd is not None and len(x) >= n_seq and fs == rate and modal_clean(seq, cfg):
+            long_acc.add(x64, member=seq.index, contiguous=long_end == start_idx)
+            long_end = end_idx
         sequences.append(seq)
     if progress:
         progress(total_blocks, total_blocks)
@@ -541,7 +559,13 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
         notes.append(f"no sequence is long enough for one PSD segment (1/Δf = {1 / cfg.df_hz:g} s): no spectra")
     if chain.requested:
         notes.append(chain.note)
-    modes, modal_info = session_modes(sequences, freqs, cfg, (channel,))
+    long_group = None
+    if long_acc is not None:
+        long_group = long_acc.group((lambda f: chain_power_gain(f, chain.corners(), cfg.max_chain_correction))
+                                    if chain.applied else None)
+    modes, modal_info = session_modes(sequences, freqs, cfg, (channel,), long_group=long_group,
+                                      covered=set(long_acc.covered) if long_acc is not None else set(),
+                                      segments_per_psd=_segments_per_psd(n_seq, nperseg))
     if freqs is not None:
         naming_channels(recording, channel, sequences, modes, modal_info, cfg, n_seq, notes)
     for seq in sequences:
@@ -664,16 +688,39 @@ def _set_band_max(obj, f, psd, cfg: AnalysisConfig) -> None:
         setattr(obj, f"{name}_band_max_hz", pk.frequency_hz if pk is not None and not pk.at_edge else None)
 
 
-def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ...]):
+def modal_clean(seq, cfg: AnalysisConfig) -> bool:
+    """Whether a sequence takes part in the session's modal identification."""
+    return cfg.include_flagged or not any(f in MODAL_EXCLUDED_FLAGS for f in seq.flags)
+
+
+def _segments_per_psd(n_seq: int, nperseg: int) -> int:
+    """Hann segments (50 % overlap) in one full sequence's Welch PSD: 3 in 20 s at Δf 0.1 Hz."""
+    return max(1, (n_seq - nperseg) // (nperseg - nperseg // 2) + 1) if nperseg > 0 else 1
+
+
+def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ...], *, long_group=None,
+                  covered: set | frozenset = frozenset(), segments_per_psd: int | None = None):
     """Identify the modes in the configured bands from the clean sequences together
-    (:func:`processing.modal.identify`); also usable on the sequences of several sessions
-    pooled (a campaign) when their PSD grids are equal. Returns (modes, modal_info)."""
+    (:func:`processing.modal.identify`): on ``long_group`` (the long-segment periodograms of
+    the runs of contiguous clean sequences, :class:`processing.modal.LongSegments`) plus the PSDs
+    of the clean sequences no run ``covered`` (sequence indices), or on the sequences' PSDs alone;
+    also usable on the sequences of several sessions pooled (a campaign) when their PSD grids are
+    equal. Returns (modes, modal_info)."""
     from . import modal
 
-    used = [s for s in sequences if s.psd is not None and (cfg.include_flagged or not any(f in MODAL_EXCLUDED_FLAGS for f in s.flags))]
+    used = [s for s in sequences if s.psd is not None and modal_clean(s, cfg)]
     stack = np.array([s.psd for s in used]) if used and freqs is not None else None
+    if segments_per_psd is None:
+        segments_per_psd = _segments_per_psd(int(round(cfg.sequence_s * cfg.df_hz * 1000)), 1000)
+    spectra = []
+    if long_group is not None and stack is not None:
+        spectra.append(long_group)
+        rest = [s.psd for s in used if s.index not in covered]
+        if rest:
+            spectra.append(modal.sequence_group(freqs, np.array(rest), cfg.df_hz, segments_per_psd, cfg.sequence_s))
     modes, fit, pooled = modal.identify(freqs, stack, [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES),
-                                        cfg.df_hz, min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels)
+                                        cfg.df_hz, min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels,
+                                        spectra=spectra or None, segments_per_psd=segments_per_psd)
     for m in modes:
         m.naming = "configured band (one vertical channel)" if len(channels) == 1 else m.naming
     info = {"method": modal.METHOD, "sequences_used": len(used), "duration_used_s": float(sum(s.duration_s for s in used)),
@@ -681,7 +728,10 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
             "naming": modes[0].naming if modes else "", "reasons": dict(modal.REASONS),
             "min_prominence_db": cfg.min_prominence_db,
             "frequencies_hz": freqs if freqs is not None else None, "pooled_psd": pooled, "fit": fit,
-            "used_start_indices": [s.start_sample_index for s in used]}
+            "used_start_indices": [s.start_sample_index for s in used],
+            "spectra": [g.summary() for g in spectra] if spectra else
+            ([modal.sequence_group(freqs, stack, cfg.df_hz, segments_per_psd, cfg.sequence_s).summary()] if stack is not None else []),
+            "long_group": long_group}
     return modes, info
 
 
@@ -741,11 +791,12 @@ def _bin_damping(b: "SpeedBin", freqs, modes, cfg: AnalysisConfig, n_seq: int) -
     if n_seq < BIN_DAMPING_MIN_SEQUENCES or not names or b.psd is None:
         return
     ms = [_mode_by_name(modes, n) for n in names]
+    k_eff = n_seq * modal.equivalent_segments([_segments_per_psd(int(round(cfg.sequence_s * cfg.df_hz * 1000)), 1000)])
     fit = modal.fit_modes(freqs, b.psd, [(m.frequency_hz, m.damping_ratio or 0.01) for m in ms], [m.band_hz for m in ms],
-                          cfg.df_hz, iterations=2)
+                          cfg.df_hz, k_eff=k_eff, iterations=2)
     if not fit.ok or fit.sd_log_damping is None:
         return
-    q = modal._t90(max(fit.dof, 1))
+    q = modal.Z90
     for j, n in enumerate(names):
         z, sz = fit.damping_ratio[j], fit.sd_log_damping[j]
         setattr(b, f"{n}_damping", z)

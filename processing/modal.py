@@ -1,24 +1,34 @@
 """Operational modal identification of the carbody's modes from averaged spectra, and the
 tracking of each identified mode per speed bin and per sequence (docs/analysis.md, "Modes").
 
-Method — a parametric modal fit of the averaged Welch spectrum that models the estimator:
+Method — a maximum-likelihood (Whittle) modal fit of averaged periodograms whose expected
+value is modelled exactly, window included:
 
-- The clean sequences' Welch PSDs (Hann, Δf, 50 % overlap) are averaged. The expected value of
-  a Welch estimate is the true PSD convolved with the window's spectral kernel |W(ν)|², so the
-  model is convolved with it too: the Hann window's resolution broadening (which made the
-  half-power ζ of 10-s segments +28 … +63 % too high) is part of the model, not a bias.
-- Each mode contributes ``(a0 + a1 u² + a2 u⁴) (2ζ)² / ((1 − u²)² + (2ζu)²)``, u = f/f_n: the
-  PSD of one pair of complex poles (f_n = |p|/2π, ζ = −Re p/|p|, as ``carbody model eigen``
-  names them) seen in displacement, velocity or acceleration (the numerator's three terms,
-  each ≥ 0, absorb the excitation's slow colour); plus a constant floor (sensor noise). All the
-  modes found in the configured bands are fitted together, each over ±3 half-power bandwidths
-  around it (at least ±5 bins, inside its band), so that a neighbour's skirt is modelled, not
-  taken for background.
-- The fit is least squares on log PSD (for an average of K periodograms the log has constant
-  variance ≈ 1/K and a constant bias that the free amplitudes absorb: Whittle-like, no weights).
-- Intervals: delete-one-group jackknife over 10 contiguous groups of sequences, Student t with
-  9 degrees of freedom (90 % two-sided); ζ's interval is formed on log ζ. The jackknife sees
-  what the data do (non-stationary speed, correlated bins), which a Hessian would not.
+- Data: the clean sequences' periodograms, as one or more :class:`SpectrumGroup` of one
+  segment length each: long Hann segments (``[analysis] modal_segment_s``, 160 s, 50 % overlap)
+  over every contiguous run of clean sequences at least that long, and the 20-s sequences' own
+  Welch PSDs (10-s segments) for the rest. Long segments resolve what 10-s segments smear
+  (ζ = 0.01 at 1.75 Hz is a half-power width of 0.035 Hz: 6 bins of 1/160 s, a third of a bin
+  of 0.1 Hz).
+- Model: the expected value of a periodogram is the true PSD convolved with the window's
+  power kernel |W(ν)|², so the model is convolved with it too. Each mode contributes
+  ``(a0 + a1 u² + a2 u⁴) (2ζ)² / ((1 − u²)² + (2ζu)²)``, u = f/f_n: the PSD of one pair of
+  complex poles (f_n = |p|/2π, ζ = −Re p/|p|, as ``carbody model eigen`` names them) seen in
+  displacement, velocity or acceleration (the numerator's three terms, each ≥ 0, absorb the
+  excitation's slow colour); plus a constant floor (sensor noise). All the modes found in the
+  configured bands are fitted together, each over ±``FIT_HALF_WIDTHS`` half-power half-widths
+  (ζ f_n) around it (at least ±5 bins, inside its band).
+- Estimator: each averaged bin is S·χ²_{2K}/(2K), K the group's equivalent number of
+  segments (Welch's overlap correction), so the negative log-likelihood is
+  Σ K (log S + P/S) (Whittle 1953). It is minimised as least squares of the deviance residuals
+  sign(P − S)·√(2K (P/S − 1 − log P/S)), whose sum of squares is twice that likelihood up to
+  a constant. Unlike least squares on log PSD it needs no large K and weighs the groups right.
+- Intervals (90 %): from the Fisher information with the sandwich correction for the
+  correlation of neighbouring bins of one segment (a Hann window correlates a bin's power with
+  its neighbours' by 4/9 on a flat spectrum): cov = H⁻¹ J H⁻¹, with H = Σ K w wᵀ, w = ∂log S/∂θ,
+  and J the same sum with every pair of bins ≤ 3 apart weighted by their power correlation,
+  computed from the fitted spectrum and the window (Gaussian data). ζ's interval is formed on
+  log ζ.
 
 Tracking: per bin (mean PSD) and per sequence, a mode is *identified* when the PSD has a real
 local maximum strictly inside a narrow window around the session frequency, with a prominence
@@ -44,15 +54,37 @@ REASONS = {
     "fit_failed": "the modal fit did not converge to a mode inside the band",
 }
 
-METHOD = "parametric modal fit of the averaged Welch PSD (Hann kernel modelled), jackknife 90 % intervals"
-#: Jackknife groups and the two-sided 90 % Student-t quantile for 9 degrees of freedom.
-JACKKNIFE_GROUPS = 10
+METHOD = ("maximum-likelihood (Whittle) modal fit of averaged periodograms (long segments where contiguous, "
+          "Hann kernel modelled), 90 % intervals from the Fisher information with the bin-correlation sandwich")
 MIN_SEQUENCES = 5
 #: A session mode's starting peak must stand this far above its band (the fit then decides);
 #: tracking per bin and sequence uses the analysis's ``min_prominence_db``.
 SESSION_MIN_PROMINENCE_DB = 3.0
+#: Each mode is fitted over ±this many half-power half-widths ζ f_n around it (inside its band):
+#: wide enough that the mode's level and the background are told apart from its width (over
+#: ±3 widths the amplitude takes half of the information on ζ), narrow enough that the
+#: excitation's colour stays slow over the window.
+FIT_HALF_WIDTHS = 20.0
+#: ... widened beyond the configured search band by this fraction of its width on either side,
+#: never below FIT_MIN_HZ (where the AC coupling and the sensor roll the spectrum off).
+FIT_BAND_MARGIN = 0.5
+FIT_MIN_HZ = 0.5
+#: Two-sided 90 % normal quantile.
+Z90 = 1.6448536269514722
+#: Long segments (modal_segment_s) resolve the peaks: a coarser kernel sampling suffices there.
 _KERNEL_HALF_BINS = 4
 _KERNEL_OVERSAMPLE = 8
+_SHORT_KERNEL = (6, 8)
+_LONG_KERNEL = (4, 4)
+_LONG_SEGMENT_S = 40.0  # a group of segments this long or longer uses the coarser kernel
+
+
+def _hann_amplitude(nu: np.ndarray) -> np.ndarray:
+    """W(ν) = sinc(ν)/(1 − ν²): the periodic Hann window's spectrum, ν in bins, up to phase."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.sinc(nu) / (1.0 - nu * nu)
+    w[np.isclose(np.abs(nu), 1.0)] = 0.5
+    return w
 
 
 def hann_kernel(half_bins: int = _KERNEL_HALF_BINS, oversample: int = _KERNEL_OVERSAMPLE) -> tuple[np.ndarray, np.ndarray]:
@@ -60,11 +92,150 @@ def hann_kernel(half_bins: int = _KERNEL_HALF_BINS, oversample: int = _KERNEL_OV
     W(ν) = sinc(ν)/(1 − ν²) (the periodic Hann of a long segment; exact as N → ∞, within
     1e-4 for segments of ≥ 1000 samples), sampled every 1/oversample bin over ±half_bins."""
     nu = np.arange(-half_bins * oversample, half_bins * oversample + 1) / oversample
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.sinc(nu) / (1.0 - nu * nu)
-    w[np.isclose(np.abs(nu), 1.0)] = 0.5
-    k = w * w
+    k = _hann_amplitude(nu) ** 2
     return nu, k / k.sum()
+
+
+def _cross_kernels(nu: np.ndarray, lags: int = 3) -> list[np.ndarray]:
+    """W(ν) W(ν − m) for m = 1 … lags on the kernel's grid, scaled as :func:`hann_kernel`'s
+    weights: for a spectrum S, (S ⋆ k_m)² / ((S ⋆ k_0)_j (S ⋆ k_0)_{j+m}) is the correlation of
+    the periodogram's powers at bins j and j + m (Gaussian data)."""
+    w0 = _hann_amplitude(nu)
+    norm = float(np.sum(w0 * w0))
+    return [w0 * _hann_amplitude(nu - m) / norm for m in range(1, lags + 1)]
+
+
+def welch_overlap_correlation(nperseg: int) -> float:
+    """Correlation of the periodograms of two Hann segments overlapping by half (flat spectrum):
+    (Σ w[n] w[n + N/2])² / (Σ w²)² over the overlap = (1/6)² = 1/36 (Welch 1967)."""
+    from scipy import signal
+
+    w = signal.get_window("hann", nperseg)
+    hop = nperseg - nperseg // 2
+    return float((np.dot(w[hop:], w[:nperseg - hop]) / np.dot(w, w)) ** 2)
+
+
+def equivalent_segments(runs: list[int], rho: float = 1.0 / 36.0) -> float:
+    """K of the mean of the periodograms of ``runs`` (segments per contiguous run, each run's
+    segments overlapping by half): N² / Σ (n + 2ρ (n − 1)), the Welch overlap correction."""
+    n = float(sum(runs))
+    den = sum(r + 2.0 * rho * (r - 1) for r in runs if r > 0)
+    return n * n / den if den > 0 else 0.0
+
+
+@dataclass
+class SpectrumGroup:
+    """Averaged periodograms of one segment length: the data of the Whittle likelihood."""
+
+    f: np.ndarray  # bin frequencies (Hz), spacing 1/segment_s
+    psd: np.ndarray  # mean of the segments' one-sided periodograms, (m/s²)²/Hz
+    k_eff: float  # equivalent number of independent segments
+    segment_s: float
+    segments: int
+    duration_s: float  # of data the segments cover
+
+    @property
+    def df(self) -> float:
+        return float(self.f[1] - self.f[0])
+
+    def summary(self) -> dict:
+        return {"segment_s": self.segment_s, "segments": self.segments, "k_eff": round(self.k_eff, 2),
+                "duration_s": self.duration_s}
+
+
+def sequence_group(f: np.ndarray, psds: np.ndarray, df: float, segments_per_psd: int = 3,
+                   sequence_s: float | None = None) -> SpectrumGroup:
+    """The sequences' Welch PSDs (Hann 1/df segments, 50 % overlap, ``segments_per_psd`` each:
+    3 in a 20-s sequence at Δf 0.1 Hz) as one group: the mean, K = n × Welch's K of one."""
+    k1 = equivalent_segments([segments_per_psd])
+    n = len(psds)
+    dur = n * (sequence_s if sequence_s else (segments_per_psd + 1) / (2 * df))
+    return SpectrumGroup(np.asarray(f, float), np.asarray(psds, float).mean(axis=0), n * k1, 1.0 / df,
+                         n * segments_per_psd, float(dur))
+
+
+class LongSegments:
+    """Streaming long-segment periodograms over contiguous runs of samples: Hann segments of
+    ``segment_s`` (rounded up to a fast FFT length), 50 % overlap, constant detrend, one-sided
+    density up to ``fmax_hz`` — numerically ``scipy.signal.welch`` over each run, summed over
+    runs. Feed the clean sequences in time order with :meth:`add`; a sequence that does not
+    continue the previous one (``contiguous=False``) starts a new run. Memory: one segment."""
+
+    def __init__(self, fs: float, segment_s: float, fmax_hz: float):
+        import scipy.fft
+
+        from .spectra import _hann
+
+        self.fs = float(fs)
+        self.nperseg = int(scipy.fft.next_fast_len(int(round(segment_s * fs)), real=True))
+        self.hop = self.nperseg - self.nperseg // 2
+        self.win, s2 = _hann(self.nperseg)
+        self.norm = self.fs * s2
+        f = np.arange(self.nperseg // 2 + 1) * (self.fs / self.nperseg)
+        self.keep = int(np.searchsorted(f, fmax_hz, side="right"))
+        self.f = f[:self.keep]
+        self.total = np.zeros(self.keep)
+        self.runs: list[int] = []
+        self.covered: list = []  # members (e.g. sequence indices) of runs that gave ≥ 1 segment
+        self._buf = np.zeros(0)
+        self._run_segments = 0
+        self._members: list = []
+        self._covered_s = 0.0
+        self._run_s = 0.0
+
+    @property
+    def segment_s(self) -> float:
+        return self.nperseg / self.fs
+
+    def add(self, x: np.ndarray, member=None, contiguous: bool = True) -> None:
+        import scipy.fft
+
+        if not contiguous:
+            self.close_run()
+        self._buf = np.concatenate([self._buf, np.asarray(x, dtype=np.float64)]) if len(self._buf) else np.asarray(x, np.float64)
+        self._run_s += len(x) / self.fs
+        if member is not None:
+            self._members.append(member)
+        n = self.nperseg
+        while len(self._buf) >= n:
+            seg = self._buf[:n]
+            X = scipy.fft.rfft((seg - seg.mean()) * self.win)[:self.keep]
+            p = (X.real ** 2 + X.imag ** 2) / self.norm
+            last = self.keep if (n % 2 or self.keep < n // 2 + 1) else self.keep - 1
+            p[1:last] *= 2.0
+            self.total += p
+            self._run_segments += 1
+            self._buf = self._buf[self.hop:]
+
+    def close_run(self) -> None:
+        if self._run_segments:
+            self.runs.append(self._run_segments)
+            self.covered.extend(self._members)
+            self._covered_s += self._run_s
+        self._buf = np.zeros(0)
+        self._run_segments = 0
+        self._members = []
+        self._run_s = 0.0
+
+    def group(self, power_gain=None) -> SpectrumGroup | None:
+        """The mean periodogram so far (the run in progress closed), divided by
+        ``power_gain(f)`` when given (the chain correction); None without any segment."""
+        self.close_run()
+        n = sum(self.runs)
+        if not n:
+            return None
+        psd = self.total / n
+        if power_gain is not None:
+            psd = psd / power_gain(self.f)
+        rho = welch_overlap_correlation(self.nperseg)
+        return SpectrumGroup(self.f.copy(), psd, equivalent_segments(self.runs, rho), self.segment_s, n, self._covered_s)
+
+
+def long_segment_group(x: np.ndarray, fs: float, segment_s: float, fmax_hz: float) -> SpectrumGroup | None:
+    """One contiguous record's long-segment group (:class:`LongSegments` fed at once)."""
+    acc = LongSegments(fs, segment_s, fmax_hz)
+    acc.add(x)
+    return acc.group()
 
 
 @dataclass
@@ -72,87 +243,117 @@ class FitResult:
     frequency_hz: list[float]
     damping_ratio: list[float]
     ok: bool
-    model_f: np.ndarray | None = None  # fitted expected PSD on the fitted bins
+    model_f: np.ndarray | None = None  # fitted expected PSD on the fitted bins of the first group
     model_psd: np.ndarray | None = None
+    data_psd: np.ndarray | None = None  # that group's averaged periodogram on those bins
     params: np.ndarray | None = None
     scale: float = 1.0
     sd_frequency: list[float] | None = None
     sd_log_damping: list[float] | None = None
     dof: int = 0
     unresolved: list[bool] = field(default_factory=list)
+    segment_s: float | None = None  # of the first group
+
+
+def fit_range(band: tuple[float, float]) -> tuple[float, float]:
+    """Where a mode found in ``band`` may be fitted: the band widened by FIT_BAND_MARGIN of its
+    width on either side (a broad mode's skirts beyond a narrow search band carry most of what
+    tells its frequency from the excitation's colour), never below FIT_MIN_HZ."""
+    m = FIT_BAND_MARGIN * (band[1] - band[0])
+    return max(FIT_MIN_HZ, band[0] - m), band[1] + m
 
 
 def _mode_windows(f, modes, bands, df):
     sel = np.zeros(len(f), bool)
     for (fn, z), band in zip(modes, bands):
-        hw = max(3.0 * 2.0 * z * fn, 5.0 * df)
-        sel |= (f >= max(band[0], fn - hw)) & (f <= min(band[1], fn + hw))
+        hw = max(FIT_HALF_WIDTHS * z * fn, 5.0 * df)
+        lo, hi = fit_range(band)
+        sel |= (f >= max(lo, fn - hw)) & (f <= min(hi, fn + hw))
     return sel
 
 
-def fit_modes(f: np.ndarray, psd: np.ndarray, init: list[tuple[float, float]], bands: list[tuple[float, float]],
-              df: float, *, iterations: int = 3, warm: "FitResult | None" = None) -> FitResult:
-    """Fit the modes (f_n, ζ) started at ``init`` (one per band) to the averaged Welch PSD
-    ``psd`` on grid ``f`` (bin spacing ``df``). See the module's docstring for the model."""
+def _terms(th: np.ndarray, fine: np.ndarray, nm: int, with_jac: bool):
+    """The modes' PSD on the fine grid (without the floor) and, if asked, its derivatives by
+    the parameters (list over parameters, the floor's last)."""
+    tot = np.zeros(fine.shape)
+    cols = []
+    for i in range(nm):
+        fn, lz, a0, a1, a2 = th[5 * i:5 * i + 5]
+        z4 = 4.0 * math.exp(2.0 * lz)
+        u2 = (fine / fn) ** 2
+        num = a0 + a1 * u2 + a2 * u2 * u2
+        den = (1 - u2) ** 2 + z4 * u2
+        t = z4 * num / den
+        tot += t
+        if with_jac:
+            dt_du2 = z4 * ((a1 + 2 * a2 * u2) / den - num * (-2 * (1 - u2) + z4) / den ** 2)
+            cols += [dt_du2 * (-2 * u2 / fn), 2 * t - t * z4 * u2 * 2 / den, z4 / den, z4 * u2 / den, z4 * u2 * u2 / den]
+    return tot, cols
+
+
+def fit_whittle(groups: list[SpectrumGroup], init: list[tuple[float, float]], bands: list[tuple[float, float]], *,
+                iterations: int = 3, warm: "FitResult | None" = None, intervals: bool = True) -> FitResult:
+    """Fit the modes (f_n, ζ) started at ``init`` (one per band) to the groups' averaged
+    periodograms by maximum likelihood (see the module's docstring for the model)."""
     from scipy.optimize import least_squares
 
-    nu, kern = hann_kernel()
     modes = [(float(a), float(b)) for a, b in init]
+    nm = len(modes)
+    kernels = []
+    for g in groups:
+        half, over = _LONG_KERNEL if g.segment_s >= _LONG_SEGMENT_S else _SHORT_KERNEL
+        nu, kern = hann_kernel(half, over)
+        kernels.append((nu, kern))
     res = None
-    fk = pk = fine = None
+    data: list[tuple[SpectrumGroup, np.ndarray, np.ndarray, np.ndarray]] = []
     for _ in range(iterations):
-        sel = _mode_windows(f, modes, bands, df) & (psd > 0)
-        if sel.sum() < 5 * len(modes) + 2:
+        data.clear()
+        for g, (nu, kern) in zip(groups, kernels):
+            sel = _mode_windows(g.f, modes, bands, g.df) & (g.psd > 0) & (g.f > 0)
+            idx = np.flatnonzero(sel)
+            if len(idx):
+                data.append((g, idx, g.f[idx][:, None] + nu[None, :] * g.df, kern))
+        if sum(len(d[1]) for d in data) < 5 * nm + 2:
             return FitResult([m[0] for m in modes], [m[1] for m in modes], False)
-        fk, pk = f[sel], psd[sel]
-        scale = float(np.max(pk))
-        logp = np.log(pk / scale)
-        fine = fk[:, None] + nu[None, :] * df
-        nm = len(modes)
+        scale = max(float(np.max(g.psd[idx])) for g, idx, _, _ in data)
+        ps = [g.psd[idx] / scale for g, idx, _, _ in data]
+        ks = [math.sqrt(g.k_eff) for g, _, _, _ in data]
 
-        def expected(th, fine=fine, nm=nm):
-            tot = np.zeros(fine.shape)
-            for i in range(nm):
-                fn, lz, a0, a1, a2 = th[5 * i:5 * i + 5]
-                z = math.exp(lz)
-                u2 = (fine / fn) ** 2
-                tot += (4 * z * z) * (a0 + a1 * u2 + a2 * u2 * u2) / ((1 - u2) ** 2 + 4 * z * z * u2)
-            return tot @ kern + th[-1]
+        def expected(th, data=data):
+            return [_terms(th, fine, nm, False)[0] @ kern + th[-1] for _, _, fine, kern in data]
 
-        def resid(th, logp=logp, expected=expected):
-            return np.log(np.maximum(expected(th), 1e-12)) - logp
+        def resid(th, ps=ps, ks=ks, expected=expected):
+            out = []
+            for p, e, sk in zip(ps, expected(th), ks):
+                q = p / np.maximum(e, 1e-300)
+                x = q - 1.0
+                h = np.where(np.abs(x) < 1e-4, x * x * (0.5 - x / 3.0), x - np.log(np.maximum(q, 1e-300)))
+                out.append(np.sign(x) * np.sqrt(2.0 * np.maximum(h, 0.0)) * sk)
+            return np.concatenate(out)
 
-        def jac(th, fine=fine, nm=nm):
-            cols = np.empty((fine.shape[0], len(th)))
-            tot = np.zeros(fine.shape)
-            for i in range(nm):
-                fn, lz, a0, a1, a2 = th[5 * i:5 * i + 5]
-                z = math.exp(lz)
-                z4 = 4 * z * z
-                u2 = (fine / fn) ** 2
-                num = a0 + a1 * u2 + a2 * u2 * u2
-                den = (1 - u2) ** 2 + z4 * u2
-                t = z4 * num / den
-                tot += t
-                dt_du2 = z4 * ((a1 + 2 * a2 * u2) / den - num * (-2 * (1 - u2) + z4) / den ** 2)
-                cols[:, 5 * i] = (dt_du2 * (-2 * u2 / fn)) @ kern
-                cols[:, 5 * i + 1] = (2 * t - t * z4 * u2 * 2 / den) @ kern  # ∂/∂ln ζ
-                cols[:, 5 * i + 2] = (z4 / den) @ kern
-                cols[:, 5 * i + 3] = (z4 * u2 / den) @ kern
-                cols[:, 5 * i + 4] = (z4 * u2 * u2 / den) @ kern
-            cols[:, -1] = 1.0
-            e = np.maximum(tot @ kern + th[-1], 1e-12)
-            return cols / e[:, None]
+        def jac(th, ps=ps, ks=ks, data=data):
+            out = []
+            for p, sk, (_, _, fine, kern) in zip(ps, ks, data):
+                tot, cols = _terms(th, fine, nm, True)
+                e = np.maximum(tot @ kern + th[-1], 1e-300)
+                w = np.column_stack([c @ kern for c in cols] + [np.ones(len(e))]) / e[:, None]
+                q = p / e
+                x = q - 1.0
+                h = np.maximum(x - np.log(np.maximum(q, 1e-300)), 1e-300)
+                g = np.where(np.abs(x) < 1e-4, -(1.0 + x / 3.0), np.sign(x) * (-x) / np.sqrt(2.0 * h))
+                out.append(w * (sk * g)[:, None])
+            return np.vstack(out)
 
         th0: list[float] = []
         lo: list[float] = []
         hi: list[float] = []
+        g0, idx0, _, _ = data[0]
         for (fn, z), band in zip(modes, bands):
-            peak = float(np.interp(fn, fk, pk)) / scale
+            peak = float(np.interp(fn, g0.f[idx0], g0.psd[idx0])) / scale
             th0 += [fn, math.log(min(max(z, 0.003), 0.4)), peak / 3, peak / 3, peak / 3]
             lo += [band[0], math.log(0.002), 0, 0, 0]
             hi += [band[1], math.log(0.6), np.inf, np.inf, np.inf]
-        th0.append(max(float(np.min(pk)) / scale * 0.1, 1e-9))
+        th0.append(max(min(float(np.min(p)) for p in ps) * 0.1, 1e-9))
         lo.append(0.0)
         hi.append(np.inf)
         if warm is not None and warm.params is not None and len(warm.params) == len(th0):
@@ -161,37 +362,87 @@ def fit_modes(f: np.ndarray, psd: np.ndarray, init: list[tuple[float, float]], b
             for i in range(nm):
                 for q in range(2, 5):
                     th0[5 * i + q] = warm.params[5 * i + q] * warm.scale / scale
+        elif res is not None:
+            th0 = list(res.x)  # the previous pass (same scale unless the windows moved the maximum)
         x0 = np.clip(th0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
         try:
-            res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=400, ftol=1e-12, xtol=1e-10, gtol=1e-12)
+            res = least_squares(resid, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=300,
+                                ftol=1e-10, xtol=1e-10, gtol=1e-10)
         except (ValueError, np.linalg.LinAlgError):
             return FitResult([m[0] for m in modes], [m[1] for m in modes], False)
         modes = [(float(res.x[5 * i]), float(math.exp(res.x[5 * i + 1]))) for i in range(nm)]
-    ok = bool(res is not None and res.status >= 0)  # 0: the evaluation budget used up at the tight tolerances
+    ok = bool(res is not None and res.status >= 0)
     for (fn, z), band in zip(modes, bands):
         # a mode pushed onto its band's edge or onto the upper damping bound is no estimate
-        if not (band[0] + df < fn < band[1] - df) or not z < 0.59:
+        if not (band[0] + groups[0].df < fn < band[1] - groups[0].df) or not z < 0.59:
             ok = False
     out = FitResult([m[0] for m in modes], [m[1] for m in modes], ok)
-    # half-power bandwidth 2ζf_n under a fifth of a bin: narrower than the resolution can tell
-    # (a line, or ζ ≪ Δf/f_n); its ζ is not reported
-    out.unresolved = [z * fn < 0.1 * df for fn, z in modes]
-    if res is not None:
-        out.model_f = fk
-        out.model_psd = np.exp(resid(res.x) + logp) * scale
-        out.params, out.scale = res.x.copy(), scale
-        # Gauss–Newton covariance from the residual scatter (bins treated as independent: an
-        # approximation; the session's intervals use the jackknife instead)
-        m, p = res.fun.size, res.x.size
-        if m > p:
-            try:
-                cov = np.linalg.pinv(res.jac.T @ res.jac) * float(res.fun @ res.fun) / (m - p)
-                out.sd_frequency = [float(math.sqrt(max(cov[5 * i, 5 * i], 0.0))) for i in range(len(modes))]
-                out.sd_log_damping = [float(math.sqrt(max(cov[5 * i + 1, 5 * i + 1], 0.0))) for i in range(len(modes))]
-                out.dof = m - p
-            except np.linalg.LinAlgError:
-                pass
+    dmin = min(g.df for g in groups)
+    # half-power bandwidth 2ζf_n under a fifth of the finest bin: narrower than the resolution
+    # can tell (a line, or ζ ≪ Δf/f_n); its ζ is not reported
+    out.unresolved = [z * fn < 0.1 * dmin for fn, z in modes]
+    if res is None:
+        return out
+    g0, idx0, fine0, kern0 = data[0]
+    out.model_f = g0.f[idx0]
+    out.model_psd = (_terms(res.x, fine0, nm, False)[0] @ kern0 + res.x[-1]) * scale
+    out.data_psd = g0.psd[idx0]
+    out.segment_s = g0.segment_s
+    out.params, out.scale = res.x.copy(), scale
+    out.dof = int(sum(len(d[1]) for d in data) - len(res.x))
+    if intervals:
+        cov = _sandwich(res.x, data, nm, np.asarray(res.active_mask) == 0)
+        if cov is not None:
+            out.sd_frequency = [float(math.sqrt(max(cov[5 * i, 5 * i], 0.0))) for i in range(nm)]
+            out.sd_log_damping = [float(math.sqrt(max(cov[5 * i + 1, 5 * i + 1], 0.0))) for i in range(nm)]
     return out
+
+
+def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray) -> np.ndarray | None:
+    """Covariance of the Whittle estimate, H⁻¹ J H⁻¹ over the free parameters (those not on a
+    bound), zero elsewhere: H = Σ K w wᵀ (Fisher information, bins independent), J the score's
+    covariance with each bin's power correlated with its neighbours' (≤ 3 bins apart, from the
+    fitted spectrum and the window)."""
+    p = len(th)
+    H = np.zeros((p, p))
+    J = np.zeros((p, p))
+    for g, idx, fine, kern in data:
+        nu = (fine[0] - fine[0, fine.shape[1] // 2]) / g.df
+        tot, cols = _terms(th, fine, nm, True)
+        s_fine = tot + th[-1]
+        e = np.maximum(s_fine @ kern, 1e-300)
+        w = np.column_stack([c @ kern for c in cols] + [np.ones(len(e))]) / e[:, None]
+        H += g.k_eff * (w.T @ w)
+        Jg = w.T @ w
+        for m, km in enumerate(_cross_kernels(nu), start=1):
+            # neighbours j, j + m both fitted: correlation (S ⋆ k_m)_j² / (E_j E_{j+m})
+            pos = np.searchsorted(idx, idx + m)
+            okm = (pos < len(idx))
+            okm[okm] = idx[pos[okm]] == idx[okm] + m
+            j = np.flatnonzero(okm)
+            if not len(j):
+                continue
+            a = s_fine[j] @ km
+            rho = a * a / (e[j] * e[pos[j]])
+            c = (w[j] * rho[:, None]).T @ w[pos[j]]
+            Jg += c + c.T
+        J += g.k_eff * Jg
+    fr = np.flatnonzero(free)
+    try:
+        Hi = np.linalg.inv(H[np.ix_(fr, fr)])
+    except np.linalg.LinAlgError:
+        return None
+    cov = np.zeros((p, p))
+    cov[np.ix_(fr, fr)] = Hi @ J[np.ix_(fr, fr)] @ Hi
+    return cov
+
+
+def fit_modes(f: np.ndarray, psd: np.ndarray, init: list[tuple[float, float]], bands: list[tuple[float, float]],
+              df: float, *, k_eff: float = 100.0, iterations: int = 3, warm: "FitResult | None" = None) -> FitResult:
+    """:func:`fit_whittle` on one averaged spectrum ``psd`` (grid ``f``, spacing ``df``) of
+    ``k_eff`` equivalent Hann segments of 1/df."""
+    g = SpectrumGroup(np.asarray(f, float), np.asarray(psd, float), float(k_eff), 1.0 / df, int(round(k_eff)), 0.0)
+    return fit_whittle([g], init, bands, iterations=iterations, warm=warm)
 
 
 def mode_term(f: np.ndarray, th: np.ndarray, df: float) -> np.ndarray:
@@ -351,7 +602,6 @@ class Mode:
         if self.shape_prominence_db is None:
             return min_prominence_db
         return float(min(min_prominence_db, 0.5 * self.shape_prominence_db))
-    jackknife: list[tuple[float, float]] = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict:
         return {"name": self.name, "frequency_hz": self.frequency_hz, "damping_ratio": self.damping_ratio,
@@ -370,10 +620,13 @@ def _t90(dof: int) -> float:
 
 
 def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], labels: list[str], df: float, *,
-             min_prominence_db: float, channels: tuple[str, ...] = (), groups: int = JACKKNIFE_GROUPS,
-             with_intervals: bool = True) -> tuple[list[Mode], FitResult | None, np.ndarray | None]:
+             min_prominence_db: float, channels: tuple[str, ...] = (), spectra: list[SpectrumGroup] | None = None,
+             segments_per_psd: int = 3, with_intervals: bool = True) -> tuple[list[Mode], FitResult | None, np.ndarray | None]:
     """Identify one mode per band from the stack of sequence PSDs ``psds`` (n_seq × n_f, time
-    order). Returns (modes in band order, the fit, the pooled PSD)."""
+    order, Welch with ``segments_per_psd`` Hann segments of 1/df each). The modes are found on
+    their mean; the fit uses ``spectra`` (e.g. long-segment groups plus the sequences they do
+    not cover, :func:`sequence_group`) or, by default, the sequences' PSDs as one group.
+    Returns (modes in band order, the fit, the pooled PSD)."""
     n = 0 if psds is None else len(psds)
     if n < MIN_SEQUENCES or f is None or len(f) < 3:
         return [Mode(lab, band, None, None, None, None, False, "too_few_sequences", METHOD, channels, "configured band", n)
@@ -399,7 +652,7 @@ def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], 
             continue
         k = inner[j]
         f0, h = parabola3(f, pooled, k)
-        # half-power width for a starting ζ (biased by the window; the fit removes that)
+        # half-power width for a starting ζ (broadened by the window; the fit models that)
         a, b = k, k
         while a > lo and pooled[a] > 0.5 * h:
             a -= 1
@@ -410,15 +663,16 @@ def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], 
     fit = None
     if starts:
         sb = [bands[i] for i, *_ in starts]
-        fit = fit_modes(f, pooled, [(f0, z0) for _, f0, z0, _ in starts], sb, df)
-        jack: list[FitResult] = []
-        if fit.ok and with_intervals:
-            m = min(groups, n)
-            edges = np.linspace(0, n, m + 1).round().astype(int)
-            total = psds.sum(axis=0)
-            for g in range(m):
-                rest = (total - psds[edges[g]:edges[g + 1]].sum(axis=0)) / (n - (edges[g + 1] - edges[g]))
-                jack.append(fit_modes(f, rest, list(zip(fit.frequency_hz, fit.damping_ratio)), sb, df, iterations=1, warm=fit))
+        groups = [g for g in (spectra or []) if g is not None and g.segments > 0]
+        if not groups:
+            groups = [sequence_group(f, psds, df, segments_per_psd)]
+        init = [(f0, z0) for _, f0, z0, _ in starts]
+        if groups[0].segment_s > 1.5 / df:
+            # long segments: start from the sequences' own fit (their kernel-modelled ζ), then refine
+            pre = fit_whittle([sequence_group(f, psds, df, segments_per_psd)], init, sb, iterations=2, intervals=False)
+            if pre.ok:
+                init = list(zip(pre.frequency_hz, pre.damping_ratio))
+        fit = fit_whittle(groups, init, sb, intervals=with_intervals)
         for j, (i, _, _, prom) in enumerate(starts):
             lab, band = labels[i], bands[i]
             if not fit.ok:
@@ -431,18 +685,12 @@ def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], 
                 modes[i] = Mode(lab, band, fn, None, None, None, True, None, METHOD, channels, "configured band", n,
                                 prominence_db=prom, damping_note="narrower than the resolution (Δf): damping not resolved")
                 continue
-            pairs = [(r.frequency_hz[j], r.damping_ratio[j]) for r in jack if r.ok and not r.unresolved[j]]
-            if len(pairs) >= MIN_SEQUENCES:
-                mm = len(pairs)
-                fj = np.array([p[0] for p in pairs])
-                lz = np.log([p[1] for p in pairs])
-                q = _t90(mm - 1)
-                sf = math.sqrt((mm - 1) / mm * float(np.sum((fj - fj.mean()) ** 2)))
-                sz = math.sqrt((mm - 1) / mm * float(np.sum((lz - lz.mean()) ** 2)))
-                fci = (fn - q * sf, fn + q * sf)
-                zci = (z * math.exp(-q * sz), z * math.exp(q * sz))
+            if fit.sd_frequency is not None and fit.sd_log_damping is not None:
+                sf, sz = fit.sd_frequency[j], fit.sd_log_damping[j]
+                fci = (fn - Z90 * sf, fn + Z90 * sf)
+                zci = (z * math.exp(-Z90 * sz), z * math.exp(Z90 * sz))
             modes[i] = Mode(lab, band, fn, z, fci, zci, True, None, METHOD, channels, "configured band", n,
-                            prominence_db=prom, jackknife=pairs)
+                            prominence_db=prom)
         for j, (i, *_rest) in enumerate(starts):
             found = modes[i]
             if found is not None and found.identified and fit.params is not None:
@@ -465,22 +713,62 @@ def name_by_phase(modes: list[Mode], phase_deg: list[float | None], coherence: l
     return names, how
 
 
+def _sampled_oscillator(fn: float, zeta: float, fs: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The velocity of x'' + 2ζω x' + ω² x = w(t) (w continuous white noise) sampled every 1/fs,
+    exactly: the state recursion x_k = Φ x_{k−1} + η_k (Φ = e^{A/fs}, η ~ N(0, Q), Q by Van
+    Loan's method) written as two filters of independent unit white noises, (b1, b2, a)."""
+    from scipy.linalg import cholesky, expm
+
+    w = 2 * math.pi * fn
+    A = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
+    BB = np.array([[0.0, 0.0], [0.0, 1.0]])
+    M = expm(np.block([[-A, BB], [np.zeros((2, 2)), A.T]]) / fs)
+    phi = M[2:, 2:].T
+    Q = phi @ M[:2, 2:]
+    L = cholesky((Q + Q.T) / 2, lower=True)
+    a = np.array([1.0, -np.trace(phi), np.linalg.det(phi)])
+    # velocity = [0 1] (I − Φ z⁻¹)⁻¹ L ε: numerator L2i + (φ21 L1i − φ11 L2i) z⁻¹ for noise i
+    b = [np.array([L[1, i], phi[1, 0] * L[0, i] - phi[0, 0] * L[1, i]]) for i in range(2)]
+    return b[0], b[1], a
+
+
+def synthetic_psd(f: np.ndarray, sample_rate_hz: float, modes, noise_rms: float = 0.0) -> np.ndarray:
+    """The exact one-sided PSD of :func:`synthetic_modal_response` at ``f`` (before the random
+    normalisation to each mode's r.m.s., which this applies from the exact variance)."""
+    from scipy import signal
+
+    f = np.asarray(f, float)
+    out = np.full(f.shape, noise_rms ** 2 / (sample_rate_hz / 2))
+    for fn, zeta, amp in modes:
+        b1, b2, a = _sampled_oscillator(fn, zeta, sample_rate_hz)
+        p = np.zeros(f.size)
+        for b in (b1, b2):
+            _, h = signal.freqz(b, a, worN=np.abs(f.ravel()), fs=sample_rate_hz)
+            p += np.abs(h) ** 2
+        var = float(sum(np.sum(signal.dimpulse((b, a, 1.0 / sample_rate_hz), n=20000)[1][0] ** 2) for b in (b1, b2)))
+        out += (amp * amp / var) * 2.0 / sample_rate_hz * p.reshape(f.shape)
+    return out
+
+
 def synthetic_modal_response(sample_rate_hz: float, duration_s: float, modes, *, seed: int = 0,
                              noise_rms: float = 0.0) -> np.ndarray:
     """White noise through one resonance per ``(frequency_hz, damping_ratio, rms)`` of ``modes``,
     summed, plus white noise of ``noise_rms``: a synthetic operational response whose modal
-    parameters are known exactly. Each resonance is the band-pass ``(1 − z⁻²)/A(z)`` whose
-    poles are the continuous poles mapped exactly, z = exp(p/fs), p = −ζω ± jω√(1 − ζ²), so
-    f_n = |p|/2π and ζ = −Re p/|p| are the truth (no bilinear frequency warping)."""
+    parameters are known exactly. Each resonance is the velocity of a single-degree-of-freedom
+    oscillator under continuous white force, sampled exactly (:func:`_sampled_oscillator`), so
+    its PSD is the continuous one, ∝ u² / ((1 − u²)² + (2ζu)²) with u = f/f_n (plus its
+    aliases, under 1e-5 of the peak at 100 S/s), poles p = −ζω ± jω√(1 − ζ²):
+    f_n = |p|/2π and ζ = −Re p/|p| are the truth, in the form the estimator models. (A digital
+    band-pass with the same poles is not: its spectrum differs from the continuous one by a
+    slow tilt that moves a broad mode, ζ 0.2 at 1.75 Hz read 3 % low, ζ 0.05 at 8.45 Hz 0.025 Hz
+    high.)"""
     from scipy import signal
 
     rng = np.random.default_rng(seed)
     n = int(round(duration_s * sample_rate_hz))
     out = noise_rms * rng.standard_normal(n)
     for fn, zeta, amp in modes:
-        w = 2 * math.pi * fn
-        pole = np.exp((-zeta * w + 1j * w * math.sqrt(1 - zeta * zeta)) / sample_rate_hz)
-        a = np.real(np.poly([pole, pole.conjugate()]))
-        y = signal.lfilter([1.0, 0.0, -1.0], a, rng.standard_normal(n))
+        b1, b2, a = _sampled_oscillator(fn, zeta, sample_rate_hz)
+        y = signal.lfilter(b1, a, rng.standard_normal(n)) + signal.lfilter(b2, a, rng.standard_normal(n))
         out += amp * y / np.std(y)
     return out

@@ -23,13 +23,20 @@ def _sequence_psds(x, fs=FS, seq_s=20.0):
     return f, np.array([welch_psd(s, fs, DF, 50.0)[1] for s in seqs])
 
 
-def _run(zb, ze, minutes, seeds):
-    """(errors, coverage) over seeds for bounce (1.75 Hz, ζ zb) and bending (8.45 Hz, ζ ze)."""
+CASES = [(0.05, 0.01), (0.1, 0.02), (0.2, 0.05)]  # (bounce ζ at 1.75 Hz, bending ζ at 8.45 Hz): each mode's range on a carbody
+LONG_S = 160.0  # AnalysisConfig.modal_segment_s
+
+
+def _run(zb, ze, minutes, seeds, long=True):
+    """Per seed and mode: (f error, ζ relative error, ζ covered, f covered) for bounce (1.75 Hz,
+    ζ zb) and bending (8.45 Hz, ζ ze), identified as a session is: long segments over the
+    contiguous record, the 20-s sequences' PSDs for the starting values."""
     out = []
     for seed in seeds:
         x = modal.synthetic_modal_response(FS, minutes * 60, [(1.75, zb, 1.0), (8.45, ze, 0.5)], seed=1000 + seed, noise_rms=0.01)
         f, psds = _sequence_psds(x)
-        modes, fit, _ = modal.identify(f, psds, BANDS, ["bounce", "bending"], DF, min_prominence_db=3.0)
+        spectra = [modal.long_segment_group(x, FS, LONG_S, 20.0)] if long else None
+        modes, fit, _ = modal.identify(f, psds, BANDS, ["bounce", "bending"], DF, min_prominence_db=3.0, spectra=spectra)
         assert fit.ok and all(m.identified for m in modes)
         row = []
         for m, (fn, z) in zip(modes, ((1.75, zb), (8.45, ze))):
@@ -39,61 +46,135 @@ def _run(zb, ze, minutes, seeds):
     return np.array(out, dtype=float)  # (seed, mode, [df, dz rel, zeta covered, f covered])
 
 
-@pytest.mark.parametrize("zb, ze", [(0.05, 0.01), (0.2, 0.05)])
+@pytest.mark.parametrize("zb, ze", CASES)
+def test_session_modes_20_minutes_few_seeds(zb, ze):
+    """20 min, 4 seeds (the quick suite's share of the 20-seed study below): ζ within 10 % in
+    every seed, for both modes, at both ends of their ranges; f within 0.02 Hz for the light
+    modes, 0.035 Hz for the broad ones (their scatter at 20 min is 0.009–0.014 Hz)."""
+    r = _run(zb, ze, 20, range(4))
+    assert np.all(np.abs(r[:, :, 0]) <= (0.02 if (zb, ze) == (0.05, 0.01) else 0.035)), np.round(r[:, :, 0], 4)
+    assert np.all(np.abs(r[:, :, 1]) <= 0.10), np.round(r[:, :, 1], 3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("zb, ze", CASES)
 def test_session_modes_20_minutes(zb, ze):
-    """20 min, 20 seeds, at the ends of each mode's range on a carbody (bounce ζ 0.05–0.2,
-    bending ζ 0.01–0.05): the nominal 90 % intervals of ζ and f cover the truth in at least
-    15 of 20 seeds; ζ within 10 % in at least 16 of 20 (the estimator's scatter at 20 min is
-    4–7 %); f within 0.02 Hz in every seed for the narrow modes, in most for the broad ones."""
+    """Issue 13's criterion, 20 seeds × 20 min: ζ within 10 % in every seed, the nominal 90 %
+    intervals of ζ and f covering the truth in at least 15 of 20, no bias beyond the scatter's
+    standard error, f within 0.02 Hz for the light modes in every seed (the broad ones, ζ 0.2
+    bounce and ζ 0.05 bending, scatter 0.009–0.014 Hz: within 0.035 Hz). Measured, and the
+    statistical bound, in docs/analysis.md."""
     r = _run(zb, ze, 20, range(20))
     for j, name in enumerate(("bounce", "bending")):
         assert r[:, j, 2].sum() >= 15, (name, "ζ interval coverage", r[:, j, 2].sum())
         assert r[:, j, 3].sum() >= 15, (name, "f interval coverage", r[:, j, 3].sum())
-        assert (np.abs(r[:, j, 1]) <= 0.10).sum() >= 16, (name, np.round(r[:, j, 1], 3))
-        assert abs(np.mean(r[:, j, 1])) < 0.07  # no gross bias
-    if (zb, ze) == (0.05, 0.01):
-        assert np.all(np.abs(r[:, :, 0]) <= 0.02), np.round(r[:, :, 0], 4)
-    else:
-        assert (np.abs(r[:, :, 0]) <= 0.02).sum() >= 30 and np.all(np.abs(r[:, :, 0]) <= 0.06)
+        assert np.all(np.abs(r[:, j, 1]) <= 0.10), (name, np.round(r[:, j, 1], 3))
+        assert abs(np.mean(r[:, j, 1])) < 3 * np.std(r[:, j, 1]) / math.sqrt(len(r)) + 0.01, (name, "bias")
+    light = (zb, ze) == (0.05, 0.01)
+    assert np.all(np.abs(r[:, :, 0]) <= (0.02 if light else 0.035)), np.round(r[:, :, 0], 4)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("zb, ze", [(0.05, 0.01), (0.1, 0.02), (0.2, 0.05)])
+@pytest.mark.parametrize("zb, ze", CASES)
 def test_session_modes_60_minutes(zb, ze):
-    """60 min, 20 seeds: ζ within 10 % and f within 0.025 Hz in every seed. (The intervals'
-    coverage is not asserted here: at 60 min the estimator's small negative ζ bias, −2.5 % for the
-    bending, is half the interval's width and coverage falls to 14–15 of 20 for the bending —
-    measured by benchmarks/bench_modal.py --minutes 60 and stated in docs/analysis.md; the
-    coverage criterion is held at 20 min by test_session_modes_20_minutes.)"""
+    """60 min, 20 seeds: ζ within 10 % and f within 0.02 Hz in every seed, the intervals
+    covering ζ in at least 15 of 20."""
     r = _run(zb, ze, 60, range(20))
     assert np.all(np.abs(r[:, :, 1]) <= 0.10), np.round(r[:, :, 1], 3)
-    assert np.all(np.abs(r[:, :, 0]) <= 0.025), np.round(r[:, :, 0], 4)
+    assert np.all(np.abs(r[:, :, 0]) <= 0.02), np.round(r[:, :, 0], 4)
+    assert np.all(r[:, :, 2].sum(axis=0) >= 15), r[:, :, 2].sum(axis=0)
 
 
-def test_fit_models_the_window_exactly():
-    """On the expected Welch spectrum itself (true PSD convolved with the Hann kernel) the fit
-    returns the poles: the window's resolution bias is modelled, not left in ζ."""
-    from scipy import signal
+def test_sequence_psds_alone_are_unbiased_too():
+    """Without contiguous runs (the 20-s sequences' 10-s Welch PSDs only, as when pooling
+    sessions) the same likelihood with the window modelled: ζ within 10 %, f within 0.02 Hz
+    (bending ζ 0.02, bounce ζ 0.1, 3 seeds)."""
+    r = _run(0.1, 0.02, 20, range(3), long=False)
+    assert np.all(np.abs(r[:, :, 1]) <= 0.10) and np.all(np.abs(r[:, :, 0]) <= 0.02), np.round(r, 3)
 
-    fs = 200.0
-    f = np.arange(0, 50.0001, DF)
-    nu, kern = modal.hann_kernel()
-    fine = f[:, None] + nu[None, :] * DF
-    total = 0.0
-    for fn, z, g in ((1.75, 0.2, 1.0), (8.45, 0.01, 0.5)):
-        w = 2 * np.pi * fn
-        pole = np.exp((-z * w + 1j * w * np.sqrt(1 - z * z)) / fs)
-        _, h = signal.freqz([1, 0, -1], np.real(np.poly([pole, pole.conjugate()])), worN=np.abs(fine.ravel()), fs=fs)
-        total = total + g * (np.abs(h) ** 2).reshape(fine.shape)
-    expected = total @ kern + 1e-6
-    fit = modal.fit_modes(f, expected, [(1.7, 0.1), (8.5, 0.05)], BANDS, DF)
-    assert fit.ok
-    assert fit.frequency_hz == pytest.approx([1.75, 8.45], abs=2e-3)
-    assert fit.damping_ratio == pytest.approx([0.2, 0.01], rel=0.02)
-    # the half-power ζ read off the same spectrum (what the old analysis did) is the window's
+
+@pytest.mark.parametrize("segment_s", [160.0, 10.0])
+def test_fit_models_the_window_exactly(segment_s):
+    """On the generator's exact expected periodogram (its PSD convolved with the Hann kernel)
+    the fit returns the poles — f within 1e-4 Hz, ζ within 0.1 % — for long and for 10-s
+    segments: the window's resolution is modelled, not left in ζ, and the generator is the
+    continuous model the estimator fits (a digital band-pass with the same poles read a broad
+    bounce's ζ 3 % low)."""
+    d = 1.0 / segment_s
+    f = np.arange(0, 50.0001, d)
+    half, over = modal._LONG_KERNEL if segment_s >= modal._LONG_SEGMENT_S else modal._SHORT_KERNEL
+    nu, kern = modal.hann_kernel(half, over)
+    for truth in (((1.75, 0.2), (8.45, 0.01)), ((1.75, 0.05), (8.45, 0.05))):
+        expected = modal.synthetic_psd(f[:, None] + nu[None, :] * d, FS, [(fn, z, g) for (fn, z), g in zip(truth, (1.0, 0.5))],
+                                       0.01) @ kern
+        g = modal.SpectrumGroup(f, expected, 10.0, segment_s, 10, 0.0)
+        fit = modal.fit_whittle([g], [(1.7, 0.1), (8.5, 0.03)], BANDS)
+        assert fit.ok
+        assert fit.frequency_hz == pytest.approx([t[0] for t in truth], abs=1e-4)
+        assert fit.damping_ratio == pytest.approx([t[1] for t in truth], rel=1e-3)
+    # the half-power ζ read off a 10-s spectrum (what the old analysis did) is the window's
     from processing.spectra import find_peak
 
-    assert find_peak(f, expected, (6.0, 12.0), 0.2).damping_ratio is None  # narrower than 3 bins: never reportable
+    f10 = np.arange(0, 50.0001, 0.1)
+    nu, kern = modal.hann_kernel(*modal._SHORT_KERNEL)
+    e10 = modal.synthetic_psd(f10[:, None] + nu[None, :] * 0.1, FS, [(8.45, 0.01, 0.5)], 0.01) @ kern
+    assert find_peak(f10, e10, (6.0, 12.0), 0.2).damping_ratio is None  # narrower than 3 bins: never reportable
+
+
+def test_generator_has_its_stated_spectrum():
+    """The synthetic response's Welch PSD over an hour is the exact PSD the test above fits
+    (ratio 1 within 3 % on average over the modal bands, each bin within its χ² scatter)."""
+    from scipy import signal
+
+    modes = [(1.75, 0.1, 1.0), (8.45, 0.02, 0.5)]
+    x = modal.synthetic_modal_response(FS, 3600, modes, seed=5, noise_rms=0.01)
+    f, p = signal.welch(x, FS, "hann", 1000, 500, detrend="constant")
+    nu, kern = modal.hann_kernel(*modal._SHORT_KERNEL)
+    e = modal.synthetic_psd(f[:, None] + nu[None, :] * 0.1, FS, modes, 0.01) @ kern
+    sel = (f > 0.8) & (f < 12)
+    ratio = p[sel] / e[sel]
+    assert abs(np.mean(ratio) - 1) < 0.03 and np.std(ratio) < 0.1
+
+
+def test_long_segments_are_welch_over_runs():
+    """The streaming long-segment periodograms equal scipy.signal.welch over each contiguous run
+    (fed sequence by sequence), a break starts a new run, and K is Welch's overlap-corrected
+    count; members of runs shorter than one segment are not covered."""
+    from scipy import signal
+
+    rng = np.random.default_rng(3)
+    fs, seg = 50.0, 40.0
+    runs = [rng.standard_normal(int(200 * fs)), rng.standard_normal(int(100 * fs)), rng.standard_normal(int(20 * fs))]
+    acc = modal.LongSegments(fs, seg, 10.0)
+    k = 0
+    for r in runs:
+        for i, chunk in enumerate(np.split(r, len(r) // int(20 * fs))):
+            acc.add(chunk, member=k, contiguous=i > 0)
+            k += 1
+    g = acc.group()
+    n = acc.nperseg
+    ws = [signal.welch(r, fs, "hann", n, n // 2, detrend="constant") for r in runs[:2]]
+    counts = [(len(r) - n) // (n - n // 2) + 1 for r in runs[:2]]
+    expect = (ws[0][1] * counts[0] + ws[1][1] * counts[1]) / sum(counts)
+    assert g.segments == sum(counts) and acc.runs == counts
+    assert np.allclose(g.psd, expect[:len(g.f)], rtol=1e-9)
+    assert acc.covered == list(range(15))  # 10 + 5 sequences; the 20-s run gave no segment
+    assert modal.welch_overlap_correlation(n) == pytest.approx(1 / 36, rel=1e-6)
+    assert g.k_eff == pytest.approx(sum(counts) ** 2 / sum(c + 2 / 36 * (c - 1) for c in counts))
+
+
+def test_neighbouring_bins_correlate_as_the_window_says():
+    """The sandwich's bin correlations: on a flat spectrum the powers of Hann bins 1, 2, 3 apart
+    correlate by 4/9, 1/36, 0 — checked against periodograms of white noise."""
+    nu, k0 = modal.hann_kernel(6, 8)
+    ks = modal._cross_kernels(nu)
+    assert [float(np.sum(km)) ** 2 / float(np.sum(k0)) ** 2 for km in ks] == pytest.approx([4 / 9, 1 / 36, 0.0], abs=2e-3)
+    from scipy import signal
+
+    x = np.random.default_rng(0).standard_normal((4000, 256))
+    p = np.abs(np.fft.rfft(x * signal.get_window("hann", 256), axis=1)) ** 2
+    c = [np.corrcoef(p[:, 40], p[:, 40 + m])[0, 1] for m in (1, 2, 3)]
+    assert c == pytest.approx([4 / 9, 1 / 36, 0.0], abs=0.05)
 
 
 def test_hann_kernel_is_the_welch_window():
