@@ -25,12 +25,16 @@ CASES = ((0.05, 0.01), (0.1, 0.02), (0.2, 0.05))  # (bounce ζ at 1.75 Hz, bendi
 FS = 100.0
 
 
-def ours(x):
+def ours(x, segment_s):
+    """As a session is identified: the 20-s sequences' PSDs find the modes, the long segments
+    over the contiguous record (AnalysisConfig.modal_segment_s; 0: none) are fitted."""
     seqs = x.reshape(-1, int(20 * FS))
     f = welch_psd(seqs[0], FS, 0.1, 50)[0]
     psds = np.array([welch_psd(s, FS, 0.1, 50)[1] for s in seqs])
     t = time.perf_counter()
-    modes, _, _ = modal.identify(f, psds, [(0.8, 2.5), (6.0, 12.0)], ["bounce", "bending"], 0.1, min_prominence_db=3.0)
+    spectra = [modal.long_segment_group(x, FS, segment_s, 20.0)] if segment_s > 0 else None
+    modes, _, _ = modal.identify(f, psds, [(0.8, 2.5), (6.0, 12.0)], ["bounce", "bending"], 0.1, min_prominence_db=3.0,
+                                 spectra=spectra)
     return modes, time.perf_counter() - t
 
 
@@ -59,13 +63,14 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=20.0)
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--ssi-seeds", type=int, default=5)
+    ap.add_argument("--segment-s", type=float, default=160.0, help="long segments (0: the sequences' 10-s PSDs only)")
     args = ap.parse_args()
     try:
         import pyoma2  # noqa: F401
         have_ssi = True
     except ImportError:
         have_ssi = False
-    print(f"bench_modal: {args.minutes:g}-min synthetic responses at {FS:g} S/s, {args.seeds} seeds"
+    print(f"bench_modal: {args.minutes:g}-min synthetic responses at {FS:g} S/s, {args.seeds} seeds, segments {args.segment_s:g} s"
           + ("" if have_ssi else " (pyOMA2 not installed: no SSI cross-check)"))
     for zb, ze in CASES:
         truth = ((1.75, zb), (8.45, ze))
@@ -73,7 +78,7 @@ def main() -> int:
         for seed in range(args.seeds):
             x = modal.synthetic_modal_response(FS, args.minutes * 60, [(1.75, zb, 1.0), (8.45, ze, 0.5)], seed=1000 + seed,
                                                noise_rms=0.01)
-            modes, t = ours(x)
+            modes, t = ours(x, args.segment_s)
             times.append(t)
             rows.append([(m.frequency_hz - fn, m.damping_ratio / z - 1, m.damping_ratio_ci[0] <= z <= m.damping_ratio_ci[1],
                           m.frequency_ci[0] <= fn <= m.frequency_ci[1]) for m, (fn, z) in zip(modes, truth)])
@@ -83,8 +88,8 @@ def main() -> int:
                 srows.append([(sf - fn, sz / z - 1) for (sf, sz), (fn, z) in zip(s, truth)])
         r = np.array(rows, dtype=float)
         for j, (name, (fn, z)) in enumerate(zip(("bounce", "bending"), truth)):
-            line = (f"  {name:7s} f {fn:g} Hz ζ {z:<5g}: Δf mean {r[:, j, 0].mean():+.4f} sd {r[:, j, 0].std():.4f} max {np.abs(r[:, j, 0]).max():.4f} Hz; "
-                    f"ζ bias {100 * r[:, j, 1].mean():+.1f} % sd {100 * r[:, j, 1].std():.1f} %, within 10 %: {(np.abs(r[:, j, 1]) <= 0.1).sum()}/{len(r)}; "
+            line = (f"  {name:7s} f {fn:g} Hz ζ {z:<5g}: Δf mean {r[:, j, 0].mean():+.4f} sd {r[:, j, 0].std():.4f} max {np.abs(r[:, j, 0]).max():.4f} Hz, within 0.02 Hz: {(np.abs(r[:, j, 0]) <= 0.02).sum()}/{len(r)}; "
+                    f"ζ bias {100 * r[:, j, 1].mean():+.1f} % sd {100 * r[:, j, 1].std():.1f} % max |err| {100 * np.abs(r[:, j, 1]).max():.1f} %, within 10 %: {(np.abs(r[:, j, 1]) <= 0.1).sum()}/{len(r)}; "
                     f"90 % interval covers ζ {int(r[:, j, 2].sum())}/{len(r)}, f {int(r[:, j, 3].sum())}/{len(r)}")
             if srows:
                 s = np.array(srows)

@@ -77,11 +77,13 @@ def test_session_modes_20_minutes(zb, ze):
 @pytest.mark.slow
 @pytest.mark.parametrize("zb, ze", CASES)
 def test_session_modes_60_minutes(zb, ze):
-    """60 min, 20 seeds: ζ within 10 % and f within 0.02 Hz in every seed, the intervals
-    covering ζ in at least 15 of 20."""
+    """60 min, 20 seeds: ζ within 10 % in every seed, the intervals covering ζ and f in at least
+    15 of 20; f within 0.02 Hz in every seed for the light and middle cases (the broad bending,
+    ζ 0.05, scatters 0.009 Hz: within 0.03)."""
     r = _run(zb, ze, 60, range(20))
     assert np.all(np.abs(r[:, :, 1]) <= 0.10), np.round(r[:, :, 1], 3)
-    assert np.all(np.abs(r[:, :, 0]) <= 0.02), np.round(r[:, :, 0], 4)
+    assert np.all(np.abs(r[:, :, 0]) <= (0.03 if ze >= 0.05 else 0.02)), np.round(r[:, :, 0], 4)
+    assert np.all(r[:, :, 3].sum(axis=0) >= 15), r[:, :, 3].sum(axis=0)
     assert np.all(r[:, :, 2].sum(axis=0) >= 15), r[:, :, 2].sum(axis=0)
 
 
