@@ -88,8 +88,10 @@ def main() -> int:
                 srows.append([(sf - fn, sz / z - 1) for (sf, sz), (fn, z) in zip(s, truth)])
         r = np.array(rows, dtype=float)
         for j, (name, (fn, z)) in enumerate(zip(("bounce", "bending"), truth)):
-            line = (f"  {name:7s} f {fn:g} Hz ζ {z:<5g}: Δf mean {r[:, j, 0].mean():+.4f} sd {r[:, j, 0].std():.4f} max {np.abs(r[:, j, 0]).max():.4f} Hz, within 0.02 Hz: {(np.abs(r[:, j, 0]) <= 0.02).sum()}/{len(r)}; "
-                    f"ζ bias {100 * r[:, j, 1].mean():+.1f} % sd {100 * r[:, j, 1].std():.1f} % max |err| {100 * np.abs(r[:, j, 1]).max():.1f} %, within 10 %: {(np.abs(r[:, j, 1]) <= 0.1).sum()}/{len(r)}; "
+            df_, dz = r[:, j, 0], r[:, j, 1]
+            line = (f"  {name:7s} f {fn:g} Hz ζ {z:<5g}: Δf mean {df_.mean():+.4f} sd {df_.std():.4f} max {np.abs(df_).max():.4f} Hz, "
+                    f"within 0.02 Hz: {(np.abs(df_) <= 0.02).sum()}/{len(r)}; ζ bias {100 * dz.mean():+.1f} % sd {100 * dz.std():.1f} % "
+                    f"max |err| {100 * np.abs(dz).max():.1f} %, within 10 %: {(np.abs(dz) <= 0.1).sum()}/{len(r)}; "
                     f"90 % interval covers ζ {int(r[:, j, 2].sum())}/{len(r)}, f {int(r[:, j, 3].sum())}/{len(r)}")
             if srows:
                 s = np.array(srows)
