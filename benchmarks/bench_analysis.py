@@ -116,21 +116,20 @@ if mode == "carbody":
     from processing.analysis import analyse
     a = analyse(Recording(path))
     rows = [(s.rms_ms2, s.speed_kmh, s.bending_hz) for s in a.sequences if s.duration_s >= 20]
-    from processing.analysis import session_modes, speed_bins, track_sequence
+    from processing.analysis import speed_bins, track_sequence
     t1 = time.perf_counter()
-    modes, _ = session_modes(a.sequences, a.frequencies_hz, a.config, (a.channel,))
+    for s in a.sequences:  # again, to time them: what analyse spent on them
+        track_sequence(s, a.frequencies_hz, a.modes, a.config)
+    speed_bins(a.sequences, a.frequencies_hz, a.config, a.modes)
     t2 = time.perf_counter()
-    for s in a.sequences:
-        track_sequence(s, a.frequencies_hz, modes, a.config)
-    speed_bins(a.sequences, a.frequencies_hz, a.config, modes)
-    t3 = time.perf_counter()
-    extra = {{"identify_s": t2 - t1, "track_and_bins_s": t3 - t2,
+    extra = {{"identify_s": a.modal["identify_s"], "long_segments_s": a.modal["long_segments_s"], "track_and_bins_s": t2 - t1,
+             "spectra": a.modal["spectra"],
              "modes": [(m.name, m.frequency_hz, m.damping_ratio, m.damping_ratio_ci) for m in a.modes]}}
 else:
     from baseline_analysis import baseline
     rows = baseline(path, {rate!r})
     extra = {{}}
-t = time.perf_counter() - t0 - extra.get("identify_s", 0.0) - extra.get("track_and_bins_s", 0.0)
+t = time.perf_counter() - t0 - extra.get("track_and_bins_s", 0.0)  # analyse alone
 print(json.dumps({{"seconds": t, "sequences": len(rows), "rms": [r[0] for r in rows], **extra}}))
 """
 
@@ -174,8 +173,9 @@ def main() -> int:
         duration = args.hours * 3600
         c = run_case_rusage("carbody", path, rate)
         line = (f"  {rate:>6g} S/s ({size:.0f} MB): carbody {c['seconds']:.1f} s = {duration / c['seconds']:.0f}× real time, "
-                f"peak {c['peak_mb']:.0f} MB, {c['sequences']} sequences; of which the modal identification "
-                f"{c['identify_s']:.2f} s and tracking + bins {c['track_and_bins_s']:.2f} s; modes "
+                f"peak {c['peak_mb']:.0f} MB, {c['sequences']} sequences; of which the modal long segments "
+                f"{c['long_segments_s']:.2f} s, the identification {c['identify_s']:.2f} s, tracking + bins "
+                f"{c['track_and_bins_s']:.2f} s ({c['spectra']}); modes "
                 + ", ".join(f"{n} {f:.3f} Hz ζ {z:.4f} [{ci[0]:.4f}, {ci[1]:.4f}]" for n, f, z, ci in c["modes"] if f)
                 + f" (truth {MODES})")
         if rate <= args.no_baseline_above:

@@ -35,16 +35,17 @@ def main() -> int:
                                                noise_rms=0.01)
             seqs = x.reshape(-1, int(20 * FS))
             f = welch_psd(seqs[0], FS, 0.1, 50)[0]
-            psd = np.mean([welch_psd(q, FS, 0.1, 50)[1] for q in seqs], axis=0)
-            fit = modal.fit_modes(f, psd, [(1.75, zb), (8.45, ze)], [(0.8, 2.5), (6.0, 12.0)], 0.1,
-                                  k_eff=args.sequences * k1, iterations=2)
+            units = np.array([welch_psd(q, FS, 0.1, 50)[1] for q in seqs])
+            fit = modal.fit_modes(f, units.mean(axis=0), [(1.75, zb), (8.45, ze)], [(0.8, 2.5), (6.0, 12.0)], 0.1,
+                                  k_eff=args.sequences * k1, iterations=2, units=units)
             if not fit.ok or fit.sd_log_damping is None:
                 rows.append([(np.nan, np.nan, 0.0)] * 2)
                 continue
             r = []
             for j, z in enumerate((zb, ze)):
                 est, sz = fit.damping_ratio[j], fit.sd_log_damping[j]
-                lo, hi = est * np.exp(-modal.Z90 * sz), est * np.exp(modal.Z90 * sz)
+                q = modal.quantile90(fit.interval_dof)
+                lo, hi = est * np.exp(-q * sz), est * np.exp(q * sz)
                 r.append((est / z - 1, sz, float(lo <= z <= hi)))
             rows.append(r)
         a = np.array(rows, float)

@@ -566,6 +566,7 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
     modes, modal_info = session_modes(sequences, freqs, cfg, (channel,), long_group=long_group,
                                       covered=set(long_acc.covered) if long_acc is not None else set(),
                                       segments_per_psd=_segments_per_psd(n_seq, nperseg))
+    modal_info["long_segments_s"] = long_acc.seconds if long_acc is not None else 0.0
     if freqs is not None:
         naming_channels(recording, channel, sequences, modes, modal_info, cfg, n_seq, notes)
     for seq in sequences:
@@ -718,9 +719,13 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
         rest = [s.psd for s in used if s.index not in covered]
         if rest:
             spectra.append(modal.sequence_group(freqs, np.array(rest), cfg.df_hz, segments_per_psd, cfg.sequence_s))
+    import time
+
+    t0 = time.perf_counter()
     modes, fit, pooled = modal.identify(freqs, stack, [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES),
                                         cfg.df_hz, min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels,
                                         spectra=spectra or None, segments_per_psd=segments_per_psd)
+    identify_s = time.perf_counter() - t0
     for m in modes:
         m.naming = "configured band (one vertical channel)" if len(channels) == 1 else m.naming
     info = {"method": modal.METHOD, "sequences_used": len(used), "duration_used_s": float(sum(s.duration_s for s in used)),
@@ -731,7 +736,7 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
             "used_start_indices": [s.start_sample_index for s in used],
             "spectra": [g.summary() for g in spectra] if spectra else
             ([modal.sequence_group(freqs, stack, cfg.df_hz, segments_per_psd, cfg.sequence_s).summary()] if stack is not None else []),
-            "long_group": long_group}
+            "long_group": long_group, "identify_s": identify_s}
     return modes, info
 
 
@@ -782,7 +787,7 @@ def track_sequence(seq: Sequence, freqs, modes, cfg: AnalysisConfig) -> None:
 BIN_DAMPING_MIN_SEQUENCES = 15
 
 
-def _bin_damping(b: "SpeedBin", freqs, modes, cfg: AnalysisConfig, n_seq: int) -> None:
+def _bin_damping(b: "SpeedBin", freqs, modes, cfg: AnalysisConfig, n_seq: int, units=None) -> None:
     """ζ of the modes identified in a bin from its mean PSD (the session's model, started at the
     session's values) with a Gauss–Newton 90 % interval, where the bin has enough sequences."""
     from . import modal
@@ -793,10 +798,10 @@ def _bin_damping(b: "SpeedBin", freqs, modes, cfg: AnalysisConfig, n_seq: int) -
     ms = [_mode_by_name(modes, n) for n in names]
     k_eff = n_seq * modal.equivalent_segments([_segments_per_psd(int(round(cfg.sequence_s * cfg.df_hz * 1000)), 1000)])
     fit = modal.fit_modes(freqs, b.psd, [(m.frequency_hz, m.damping_ratio or 0.01) for m in ms], [m.band_hz for m in ms],
-                          cfg.df_hz, k_eff=k_eff, iterations=2)
+                          cfg.df_hz, k_eff=k_eff, iterations=2, units=units)
     if not fit.ok or fit.sd_log_damping is None:
         return
-    q = modal.Z90
+    q = modal.quantile90(fit.interval_dof)
     for j, n in enumerate(names):
         z, sz = fit.damping_ratio[j], fit.sd_log_damping[j]
         setattr(b, f"{n}_damping", z)
@@ -942,7 +947,8 @@ def speed_bins(sequences: list[Sequence], freqs, cfg: AnalysisConfig, modes=None
     bins = []
     for k in sorted(groups):
         seqs = groups[k]
-        mean_psd = np.mean([s.psd for s in seqs], axis=0)
+        stack = np.array([s.psd for s in seqs])
+        mean_psd = stack.mean(axis=0)
         r = np.array([s.rms_ms2 for s in seqs])
         q1, med, q3 = np.percentile(r, [25, 50, 75])
         b = SpeedBin(
@@ -954,7 +960,7 @@ def speed_bins(sequences: list[Sequence], freqs, cfg: AnalysisConfig, modes=None
             sperling_wz=median([s.sperling_wz for s in seqs]), cc_z_max=median([s.cc_z_max for s in seqs]), psd=mean_psd)
         _set_band_max(b, freqs, mean_psd, cfg)
         _track_into(b, freqs, mean_psd, modes or [], cfg)
-        _bin_damping(b, freqs, modes or [], cfg, len(seqs))
+        _bin_damping(b, freqs, modes or [], cfg, len(seqs), stack)
         bins.append(b)
     return bins
 

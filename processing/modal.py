@@ -133,6 +133,10 @@ class SpectrumGroup:
     segment_s: float
     segments: int
     duration_s: float  # of data the segments cover
+    # The averaged units (each a long segment's periodogram, or a sequence's Welch PSD),
+    # n_units × len(f), for the intervals' level factors; and per unit its run.
+    units: np.ndarray | None = field(default=None, repr=False)
+    unit_runs: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def df(self) -> float:
@@ -150,8 +154,9 @@ def sequence_group(f: np.ndarray, psds: np.ndarray, df: float, segments_per_psd:
     k1 = equivalent_segments([segments_per_psd])
     n = len(psds)
     dur = n * (sequence_s if sequence_s else (segments_per_psd + 1) / (2 * df))
-    return SpectrumGroup(np.asarray(f, float), np.asarray(psds, float).mean(axis=0), n * k1, 1.0 / df,
-                         n * segments_per_psd, float(dur))
+    psds = np.asarray(psds, float)
+    return SpectrumGroup(np.asarray(f, float), psds.mean(axis=0), n * k1, 1.0 / df, n * segments_per_psd, float(dur),
+                         units=psds)
 
 
 class LongSegments:
@@ -175,6 +180,8 @@ class LongSegments:
         self.keep = int(np.searchsorted(f, fmax_hz, side="right"))
         self.f = f[:self.keep]
         self.total = np.zeros(self.keep)
+        self.segment_psds: list[np.ndarray] = []  # each segment's periodogram (for the intervals)
+        self.segment_runs: list[int] = []
         self.runs: list[int] = []
         self.covered: list = []  # members (e.g. sequence indices) of runs that gave ≥ 1 segment
         self._buf = np.zeros(0)
@@ -182,14 +189,18 @@ class LongSegments:
         self._members: list = []
         self._covered_s = 0.0
         self._run_s = 0.0
+        self.seconds = 0.0  # time spent in add() (the benchmark's cost of the long segments)
 
     @property
     def segment_s(self) -> float:
         return self.nperseg / self.fs
 
     def add(self, x: np.ndarray, member=None, contiguous: bool = True) -> None:
+        import time
+
         import scipy.fft
 
+        t0 = time.perf_counter()
         if not contiguous:
             self.close_run()
         self._buf = np.concatenate([self._buf, np.asarray(x, dtype=np.float64)]) if len(self._buf) else np.asarray(x, np.float64)
@@ -204,8 +215,11 @@ class LongSegments:
             last = self.keep if (n % 2 or self.keep < n // 2 + 1) else self.keep - 1
             p[1:last] *= 2.0
             self.total += p
+            self.segment_psds.append(p)
+            self.segment_runs.append(len(self.runs))
             self._run_segments += 1
             self._buf = self._buf[self.hop:]
+        self.seconds += time.perf_counter() - t0
 
     def close_run(self) -> None:
         if self._run_segments:
@@ -228,7 +242,11 @@ class LongSegments:
         if power_gain is not None:
             psd = psd / power_gain(self.f)
         rho = welch_overlap_correlation(self.nperseg)
-        return SpectrumGroup(self.f.copy(), psd, equivalent_segments(self.runs, rho), self.segment_s, n, self._covered_s)
+        units = np.array(self.segment_psds)
+        if power_gain is not None:
+            units = units / power_gain(self.f)
+        return SpectrumGroup(self.f.copy(), psd, equivalent_segments(self.runs, rho), self.segment_s, n, self._covered_s,
+                             units=units, unit_runs=np.array(self.segment_runs))
 
 
 def long_segment_group(x: np.ndarray, fs: float, segment_s: float, fmax_hz: float) -> SpectrumGroup | None:
@@ -253,6 +271,7 @@ class FitResult:
     dof: int = 0
     unresolved: list[bool] = field(default_factory=list)
     segment_s: float | None = None  # of the first group
+    interval_dof: int | None = None  # of the Student t quantile of the intervals (None: normal)
 
 
 def fit_range(band: tuple[float, float]) -> tuple[float, float]:
@@ -391,21 +410,48 @@ def fit_whittle(groups: list[SpectrumGroup], init: list[tuple[float, float]], ba
     out.params, out.scale = res.x.copy(), scale
     out.dof = int(sum(len(d[1]) for d in data) - len(res.x))
     if intervals:
-        cov = _sandwich(res.x, data, nm, np.asarray(res.active_mask) == 0)
+        cov = _sandwich(res.x, data, nm, np.asarray(res.active_mask) == 0, bands)
         if cov is not None:
             out.sd_frequency = [float(math.sqrt(max(cov[5 * i, 5 * i], 0.0))) for i in range(nm)]
             out.sd_log_damping = [float(math.sqrt(max(cov[5 * i + 1, 5 * i + 1], 0.0))) for i in range(nm)]
     return out
 
 
-def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray) -> np.ndarray | None:
+def _level_factors(g: SpectrumGroup, idx: np.ndarray, modes, bands) -> np.ndarray:
+    """Per fitted bin, how much the units' changing level inflates the variance of their mean:
+    φ = mean(c²)/mean(c)² of each unit's power c in the mode's window (1 for a stationary
+    record; the bending's power ∝ V^2.5 over a 30–160 km/h run gives several). A bin in two
+    windows takes the larger."""
+    phi = np.ones(len(idx))
+    if g.units is None or len(g.units) < 2:
+        return phi
+    f = g.f[idx]
+    for (fn, z), band in zip(modes, bands):
+        hw = max(FIT_HALF_WIDTHS * z * fn, 5.0 * g.df)
+        lo, hi = fit_range(band)
+        inw = (f >= max(lo, fn - hw)) & (f <= min(hi, fn + hw))
+        if not inw.any():
+            continue
+        c = g.units[:, idx[inw]].sum(axis=1)
+        m = float(np.mean(c))
+        if m > 0:
+            phi[inw] = np.maximum(phi[inw], float(np.mean(c * c)) / (m * m))
+    return phi
+
+
+def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray, bands) -> np.ndarray | None:
     """Covariance of the Whittle estimate, H⁻¹ J H⁻¹ over the free parameters (those not on a
-    bound), zero elsewhere: H = Σ K w wᵀ (Fisher information, bins independent), J the score's
-    covariance with each bin's power correlated with its neighbours' (≤ 3 bins apart, from the
-    fitted spectrum and the window)."""
+    bound), zero elsewhere: H = Σ K w wᵀ (Fisher information, bins independent, stationary),
+    J the score's covariance with each bin's power correlated with its neighbours' (≤ 3 bins
+    apart, from the fitted spectrum and the window) and each bin's variance scaled by the
+    level factor of its mode (:func:`_level_factors`: the segments' power changes with speed).
+    (An empirical score covariance from the segments was tried: with 14 segments at 20 min and
+    11 parameters it is too noisy along the weakly determined amplitudes, ζ's interval came out
+    6× too wide.)"""
     p = len(th)
     H = np.zeros((p, p))
     J = np.zeros((p, p))
+    modes = [(float(th[5 * i]), math.exp(float(th[5 * i + 1]))) for i in range(nm)]
     for g, idx, fine, kern in data:
         nu = (fine[0] - fine[0, fine.shape[1] // 2]) / g.df
         tot, cols = _terms(th, fine, nm, True)
@@ -413,7 +459,9 @@ def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray) -> np.ndarray | N
         e = np.maximum(s_fine @ kern, 1e-300)
         w = np.column_stack([c @ kern for c in cols] + [np.ones(len(e))]) / e[:, None]
         H += g.k_eff * (w.T @ w)
-        Jg = w.T @ w
+        sq = np.sqrt(_level_factors(g, idx, modes, bands))
+        ws = w * sq[:, None]
+        Jg = ws.T @ ws
         for m, km in enumerate(_cross_kernels(nu), start=1):
             # neighbours j, j + m both fitted: correlation (S ⋆ k_m)_j² / (E_j E_{j+m})
             pos = np.searchsorted(idx, idx + m)
@@ -424,12 +472,13 @@ def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray) -> np.ndarray | N
                 continue
             a = s_fine[j] @ km
             rho = a * a / (e[j] * e[pos[j]])
-            c = (w[j] * rho[:, None]).T @ w[pos[j]]
+            c = (ws[j] * rho[:, None]).T @ ws[pos[j]]
             Jg += c + c.T
         J += g.k_eff * Jg
-    fr = np.flatnonzero(free)
-    try:
-        Hi = np.linalg.inv(H[np.ix_(fr, fr)])
+    fr = np.flatnonzero(free & (np.diag(H) > 0))
+    d = np.sqrt(np.diag(H)[fr])
+    try:  # inverted in correlation form: the amplitudes and the frequency differ by orders of magnitude
+        Hi = np.linalg.inv(H[np.ix_(fr, fr)] / np.outer(d, d)) / np.outer(d, d)
     except np.linalg.LinAlgError:
         return None
     cov = np.zeros((p, p))
@@ -438,10 +487,13 @@ def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray) -> np.ndarray | N
 
 
 def fit_modes(f: np.ndarray, psd: np.ndarray, init: list[tuple[float, float]], bands: list[tuple[float, float]],
-              df: float, *, k_eff: float = 100.0, iterations: int = 3, warm: "FitResult | None" = None) -> FitResult:
+              df: float, *, k_eff: float = 100.0, iterations: int = 3, warm: "FitResult | None" = None,
+              units: np.ndarray | None = None) -> FitResult:
     """:func:`fit_whittle` on one averaged spectrum ``psd`` (grid ``f``, spacing ``df``) of
-    ``k_eff`` equivalent Hann segments of 1/df."""
-    g = SpectrumGroup(np.asarray(f, float), np.asarray(psd, float), float(k_eff), 1.0 / df, int(round(k_eff)), 0.0)
+    ``k_eff`` equivalent Hann segments of 1/df (the mean of ``units``, when given: the intervals
+    then use their empirical score covariance)."""
+    g = SpectrumGroup(np.asarray(f, float), np.asarray(psd, float), float(k_eff), 1.0 / df, int(round(k_eff)), 0.0,
+                      units=None if units is None else np.asarray(units, float))
     return fit_whittle([g], init, bands, iterations=iterations, warm=warm)
 
 
@@ -613,10 +665,13 @@ class Mode:
                 "damping_note": self.damping_note, "shape_prominence_db": self.shape_prominence_db}
 
 
-def _t90(dof: int) -> float:
+def quantile90(dof: int | None) -> float:
+    """Two-sided 90 % quantile: Student's t with ``dof`` degrees of freedom, normal for None."""
+    if dof is None:
+        return Z90
     from scipy import stats
 
-    return float(stats.t.ppf(0.95, dof))
+    return float(stats.t.ppf(0.95, max(int(dof), 1)))
 
 
 def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], labels: list[str], df: float, *,
@@ -687,8 +742,9 @@ def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], 
                 continue
             if fit.sd_frequency is not None and fit.sd_log_damping is not None:
                 sf, sz = fit.sd_frequency[j], fit.sd_log_damping[j]
-                fci = (fn - Z90 * sf, fn + Z90 * sf)
-                zci = (z * math.exp(-Z90 * sz), z * math.exp(Z90 * sz))
+                q = quantile90(fit.interval_dof)
+                fci = (fn - q * sf, fn + q * sf)
+                zci = (z * math.exp(-q * sz), z * math.exp(q * sz))
             modes[i] = Mode(lab, band, fn, z, fci, zci, True, None, METHOD, channels, "configured band", n,
                             prominence_db=prom)
         for j, (i, *_rest) in enumerate(starts):

@@ -238,7 +238,12 @@ def modal_spectrum(analysis) -> bytes | None:
     ax.semilogy(f, pooled, color="0.3", lw=1, label=f"mean PSD of {info.get('sequences_used', 0)} clean sequences ({analysis.channel})")
     fit = info.get("fit")
     if fit is not None and fit.model_f is not None:
-        ax.semilogy(fit.model_f, fit.model_psd, ".", color="C3", ms=3, label="fitted modal model (Hann kernel included)")
+        seg = f"{fit.segment_s:g}-s" if fit.segment_s else ""
+        if fit.data_psd is not None:
+            ax.semilogy(fit.model_f, fit.data_psd, color="C1", lw=0.6, alpha=0.8,
+                        label=f"mean periodogram of the {seg} segments fitted")
+        ax.semilogy(fit.model_f, fit.model_psd, ".", color="C3", ms=2,
+                    label=f"fitted modal model, expected {seg} periodogram (Hann kernel included)")
     for m in analysis.modes:
         if m.identified:
             z = "" if m.damping_ratio is None else f", ζ {m.damping_ratio:.3f}"

@@ -43,7 +43,8 @@ def test_modes_agree_with_pyoma2_ssi(seed):
     seqs = x.reshape(-1, int(20 * fs))
     f = welch_psd(seqs[0], fs, 0.1, 50)[0]
     psds = np.array([welch_psd(s, fs, 0.1, 50)[1] for s in seqs])
-    ours, _, _ = modal.identify(f, psds, [(0.8, 2.5), (6.0, 12.0)], ["bounce", "bending"], 0.1, min_prominence_db=3.0)
+    ours, _, _ = modal.identify(f, psds, [(0.8, 2.5), (6.0, 12.0)], ["bounce", "bending"], 0.1, min_prominence_db=3.0,
+                                spectra=[modal.long_segment_group(x, fs, 160.0, 20.0)])
     theirs = ssi_cov(x, fs, [t[0] for t in TRUTH])
     for m, (fs_ssi, z_ssi), (fn, z) in zip(ours, theirs, TRUTH):
         assert abs(m.frequency_hz - fs_ssi) < 0.04, (m.name, m.frequency_hz, fs_ssi)
