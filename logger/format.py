@@ -299,6 +299,12 @@ class ChannelChain(_Document):
     actual_rate_hz: float = 0.0
     location: str = ""
     direction: str = ""
+    # Where the sensor is and which way it points (the modal analysis names bounce and bending
+    # from the phase between channels at different positions). Format 1 files may lack them:
+    # read as 0.0 / "" / 0 (0 = polarity not recorded).
+    position_m: float = 0.0  # x along the carbody from its centre, m, positive forward
+    axis: str = ""  # "z" vertical, "y" lateral, "x" longitudinal
+    polarity: int = 0  # +1 positive reading = up / left / forward, -1 reversed
     extra: Mapping[str, str] = field(default_factory=dict)
 
     @classmethod

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import ConfigError
+
 
 def register(sub) -> None:
     i = sub.add_parser("import", help="make a carbody session from another logger's acceleration file and an NMEA capture",
@@ -43,7 +45,27 @@ def register(sub) -> None:
     c.add_argument("--coupling", help="coupling of the source logger (e.g. AC, DC)")
     c.add_argument("--ac-coupling-hz", type=float, metavar="HZ", help="its AC-coupling corner (0: none)")
     c.add_argument("--sensor-highpass-hz", type=float, metavar="HZ", help="the sensor's low-frequency corner (0: none)")
+    w = i.add_argument_group("where each sensor was (per channel; overrides --config)")
+    w.add_argument("--position", action="append", default=[], metavar="NAME=X_M",
+                   help="x of channel NAME along the carbody from its centre, m, positive forward (repeatable)")
+    w.add_argument("--axis", action="append", default=[], metavar="NAME=z|y|x",
+                   help="axis of channel NAME: z vertical, y lateral, x longitudinal (repeatable)")
+    w.add_argument("--polarity", action="append", default=[], metavar="NAME=+1|-1",
+                   help="+1: positive reading = up/left/forward; -1 mounted reversed (repeatable)")
     i.set_defaults(func=cmd_import)
+
+
+def _per_channel(flag: str, items: list[str], convert) -> dict:
+    out = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep or not name.strip():
+            raise ConfigError(f"import {flag}: expected NAME=VALUE, got {item!r}")
+        try:
+            out[name.strip()] = convert(raw.strip())
+        except ValueError:
+            raise ConfigError(f"import {flag} {item}: {raw.strip()!r} is not a valid value") from None
+    return out
 
 
 def options(args: argparse.Namespace):
@@ -56,7 +78,11 @@ def options(args: argparse.Namespace):
     return ImportOptions(accel=Path(args.accel), out=Path(args.out), nmea=Path(args.nmea) if args.nmea else None,
                          rate_hz=args.rate, start=args.start, channels=tuple(args.channel), time_column=args.time_column,
                          units=args.units, config=args.config, label=args.label, route=args.route, vehicle=args.vehicle,
-                         operator=args.operator, chain=chain, gaps=args.gaps, anti_bending_bars=args.anti_bending_bars, progress=sys.stderr.isatty())
+                         operator=args.operator, chain=chain,
+                         positions_m=_per_channel("--position", args.position, float),
+                         axes=_per_channel("--axis", args.axis, str.lower),
+                         polarities=_per_channel("--polarity", args.polarity, lambda v: int(float(v))),
+                         gaps=args.gaps, anti_bending_bars=args.anti_bending_bars, progress=sys.stderr.isatty())
 
 
 def cmd_import(args: argparse.Namespace) -> int:

@@ -42,7 +42,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Mapping
 
 import numpy as np
 
@@ -534,6 +534,12 @@ class ImportOptions:
     vehicle: str | None = None
     operator: str | None = None
     chain: ChainOptions = ChainOptions()
+    # Per channel (name → value): where each sensor was and which way it pointed (the modal
+    # analysis names modes from the phase between positions); otherwise --config's, else the
+    # defaults (mid-carbody, vertical, +1).
+    positions_m: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    axes: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    polarities: Mapping[str, int] = dataclasses.field(default_factory=dict)
     gaps: str = "refuse"  # or "event": a gap in the time column carried as a GAP event
     anti_bending_bars: str = "unknown"  # fitted | none | unknown (session.anti_bending_bars)
     progress: bool = True
@@ -554,6 +560,34 @@ class ImportOptions:
             v = getattr(c, name)
             if v is not None and not (math.isfinite(v) and 0 <= v < 10):
                 raise ConfigError(f"import: {name} must be a low-frequency corner in Hz (0 = none), got {v:g}")
+
+
+def _placed(ch: ChannelConfig, opts: ImportOptions) -> ChannelConfig:
+    """The channel with its position, axis and polarity as given per channel on the command line."""
+    changes: dict = {}
+    if ch.name in opts.positions_m:
+        changes["position_m"] = float(opts.positions_m[ch.name])
+    if ch.name in opts.axes:
+        changes["axis"] = opts.axes[ch.name]
+    if ch.name in opts.polarities:
+        changes["polarity"] = int(opts.polarities[ch.name])
+    return dataclasses.replace(ch, **changes)
+
+
+def _check_placements(opts: ImportOptions, names: list[str]) -> None:
+    for flag, given in (("--position", opts.positions_m), ("--axis", opts.axes), ("--polarity", opts.polarities)):
+        for name in given:
+            if name not in names:
+                raise ConfigError(f"import {flag} {name}=…: no imported channel {name!r} (channels: {', '.join(names)})")
+    for name, x in opts.positions_m.items():
+        if not (math.isfinite(x) and abs(x) <= 50):
+            raise ConfigError(f"import --position {name}={x:g}: not a position along a carbody (m from its centre)")
+    for name, a in opts.axes.items():
+        if a not in ("z", "y", "x"):
+            raise ConfigError(f"import --axis {name}={a}: the axis is z (vertical), y (lateral) or x (longitudinal)")
+    for name, p in opts.polarities.items():
+        if p not in (1, -1):
+            raise ConfigError(f"import --polarity {name}={p}: the polarity is +1 or -1")
 
 
 def _channel(name: str, i: int, given: tuple[ChannelConfig, ...], chain: ChainOptions) -> ChannelConfig:
@@ -612,7 +646,8 @@ def import_session(opts: ImportOptions) -> dict[str, str]:
         margin = 10_000_000_000
         lines = [ln for ln in lines if accel.start_ns - margin <= ln.receive_time_ns <= end_ns + margin]
     given_channels = given_cfg.channels if given_cfg is not None else ()
-    chans = tuple(_channel(n, i, given_channels, opts.chain) for i, n in enumerate(accel.names))
+    _check_placements(opts, list(accel.names))
+    chans = tuple(_placed(_channel(n, i, given_channels, opts.chain), opts) for i, n in enumerate(accel.names))
     base_session = given_cfg.session if given_cfg is not None else SessionConfig(route="", vehicle="")
     notes = f"imported from {path.name}" + (f" and {Path(opts.nmea).name}" if opts.nmea else "")
     session = dataclasses.replace(
@@ -634,6 +669,7 @@ def import_session(opts: ImportOptions) -> dict[str, str]:
                                    calibration_date=c.calibration_date, daq_module=f"imported ({accel.fmt})",
                                    coupling=c.coupling, ac_coupling_hz=c.ac_coupling_hz, sensor_highpass_hz=c.sensor_highpass_hz,
                                    requested_rate_hz=accel.sample_rate_hz, actual_rate_hz=accel.sample_rate_hz,
+                                   position_m=c.position_m, axis=c.axis, polarity=c.polarity,
                                    extra={**extra, "range_ms2": f"{c.range_ms2:g}" if c.range_ms2 else "unknown"})
                  for c in chans)
     with ReplaySource(accel, lines, desc) as src:

@@ -25,12 +25,14 @@ from __future__ import annotations
 import contextlib
 import logging
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from gps.events import EVENT_KINDS, SourceEvent  # noqa: F401  (re-exported)
+
+from .format import ChannelChain
 
 log = logging.getLogger(__name__)
 
@@ -159,30 +161,17 @@ class AccelBlock:
 
 
 @dataclass(frozen=True)
-class ChannelDescriptor:
-    """One acceleration channel and its measurement chain, as recorded in every part."""
+class ChannelDescriptor(ChannelChain):
+    """One acceleration channel and its measurement chain, as a source describes it: the
+    recorded document (:class:`logger.format.ChannelChain`, every field written to every part)
+    with a source's defaults — the thesis's position (section 8.2: mid-carbody, on the floor,
+    vertical, positive up). ``name`` is the topic suffix (``/accel/<name>``); ``topic`` is set
+    by the recorder."""
 
-    name: str  # topic suffix: /accel/<name>
-    physical_channel: str = ""
-    sensor_model: str = ""
-    sensor_serial: str = ""
-    sensitivity: float = 0.0
-    sensitivity_units: str = "mV/(m/s^2)"
-    calibration_date: str = ""
-    daq_module: str = ""
-    daq_serial: str = ""
-    coupling: str = ""
-    iepe_current_a: float = 0.0
-    ac_coupling_hz: float = 0.0  # low-frequency corners of the chain (0 = none / not known)
-    sensor_highpass_hz: float = 0.0
-    requested_rate_hz: float = 0.0
-    actual_rate_hz: float = 0.0
     location: str = "carbody middle, floor"
     direction: str = "vertical"
-    position_m: float = 0.0  # x along the carbody from its centre, m, positive forward
-    axis: str = "z"  # z vertical, y lateral, x longitudinal
-    polarity: int = 1  # +1 positive = up / left / forward; -1 mounted reversed
-    extra: Mapping[str, str] = field(default_factory=dict)
+    axis: str = "z"
+    polarity: int = 1
 
 
 @runtime_checkable

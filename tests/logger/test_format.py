@@ -47,3 +47,39 @@ def test_location_fix_is_the_foxglove_schema():
     assert loc.timestamp.ToNanoseconds() == 1_718_346_600_500_000_000
     assert abs(loc.position_covariance[0] - (0.9 * 5) ** 2) < 1e-9
     assert fmt.message_class(fmt.TOPIC_FIX) is type(loc)
+
+
+def test_each_channel_position_axis_and_polarity_are_recorded_with_its_chain(tmp_path, record_fast, simulated_config):
+    # The modal analysis names bounce and bending from the phase between positions: the
+    # placement is part of the channel's recorded chain (not only of the configuration).
+    import dataclasses
+
+    from logger.reader import Recording
+
+    cfg = simulated_config()
+    mid = cfg.channels[0]
+    bogie = dataclasses.replace(mid, name="carbody_bogie2_z", physical_channel="cDAQ1Mod1/ai1", position_m=-9.5, polarity=-1)
+    cfg = dataclasses.replace(cfg, channels=(mid, bogie))
+
+    class TwoChannels:  # the foundation's waveform on both channels
+        n_channels = 2
+
+        def __init__(self, rate):
+            from logger.simulate import TwoResonanceWaveform
+
+            self.one = TwoResonanceWaveform(rate)
+
+        def next_block(self, t_s, speed_mps, distance_m):
+            x = self.one.next_block(t_s, speed_mps, distance_m)
+            return np.vstack([x, -x])
+
+        def describe(self):
+            return {"waveform": "two channels"}
+
+    record_fast(tmp_path / "s", 3.0, cfg, waveform=TwoChannels(cfg.daq.sample_rate_hz))
+    rec = Recording(tmp_path / "s")
+    chains = {c: rec.channel_chain(c) for c in rec.channels}
+    assert (chains["carbody_mid_z"].position_m, chains["carbody_mid_z"].axis, chains["carbody_mid_z"].polarity) == (0.0, "z", 1)
+    assert (chains["carbody_bogie2_z"].position_m, chains["carbody_bogie2_z"].polarity) == (-9.5, -1)
+    meta = rec.channel_metadata("carbody_bogie2_z")
+    assert (meta["position_m"], meta["axis"], meta["polarity"]) == ("-9.5", "z", "-1")

@@ -245,3 +245,30 @@ def test_the_chain_and_session_from_a_config(capsys, tmp_path, exported):
     ch = rec.channel_metadata(rec.channels[0])  # matched by position: the CSV's one column
     assert (ch["sensor_model"], ch["sensor_serial"], float(ch["sensitivity"])) == ("B&K 4514", "3013", 10.21)
     assert rec.config["channels"][0]["range_ms2"] == 400.0
+
+
+def test_each_channel_position_axis_and_polarity_recorded_with_its_chain(capsys, tmp_path):
+    # Two sensors (mid-carbody and above the front bogie, the second mounted upside down): the
+    # placement given per channel lands in the channel's recorded chain, where the modal
+    # analysis reads it; a flag naming no imported channel, or a bad value, is one line, exit 2.
+    rng = np.random.default_rng(5)
+    csv = tmp_path / "two.csv"
+    with open(csv, "w") as f:
+        f.write("mid,front\n")
+        np.savetxt(f, rng.standard_normal((4000, 2)) * 0.1, fmt="%.6g", delimiter=",")
+    common = ["import", "--accel", csv, "--rate", "400", "--start", "2024-06-14T06:30:00Z"]
+    rc, out, err = _run(capsys, *common, "--position", "mid=0", "--position", "front=9.5", "--axis", "front=Z",
+                        "--polarity", "front=-1", "--out", tmp_path / "s")
+    assert rc == 0, err
+    rec = Recording(tmp_path / "s")
+    mid, front = (rec.channel_chain(c) for c in ("mid", "front"))
+    assert (mid.position_m, mid.axis, mid.polarity) == (0.0, "z", 1)
+    assert (front.position_m, front.axis, front.polarity) == (9.5, "z", -1)
+    assert [c["position_m"] for c in rec.config["channels"]] == [0.0, 9.5]
+    for bad, says in ((["--position", "rear=-9.5"], "no imported channel 'rear'"),
+                      (["--polarity", "front=2"], "+1 or -1"),
+                      (["--axis", "front=up"], "z (vertical)"),
+                      (["--position", "front"], "NAME=VALUE")):
+        rc, out, err = _run(capsys, *common, *bad, "--out", tmp_path / f"bad{len(says)}")
+        assert rc == 2 and says in err and err.strip().count("\n") == 0, err
+        assert not (tmp_path / f"bad{len(says)}").exists()
