@@ -35,6 +35,8 @@ DEAD_FACTOR = 2.0
 SATURATION_FRACTION = 0.98
 MAX_CLOCK_RESOLUTION_NS = 1_000_000  # timestamps need ≤ 1 ms (issue 11 item 7)
 DEFAULT_DURATION_S = 4 * 3600.0
+#: Version of `carbody check --json` (a new key is not a new version; a changed or removed one is).
+CHECK_SCHEMA_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,8 @@ def cmd_check(args) -> int:
                       progress=None if args.json else _progress)
     verdict = overall(items)
     if args.json:
-        print(json.dumps({"verdict": verdict, "items": [i.as_dict() for i in items]}, indent=2, ensure_ascii=False))
+        print(json.dumps({"schema_version": CHECK_SCHEMA_VERSION, "verdict": verdict, "items": [i.as_dict() for i in items]},
+                         indent=2, ensure_ascii=False))
     else:
         for i in items:
             print(f"{i.verdict:<5} {i.name:<28} {i.detail}")

@@ -69,6 +69,8 @@ def parse_point(text: str, a_c: float) -> float:
 
 
 DEFAULT_PARAMS = "series_21_76"
+#: Version of the `carbody model … --json` documents (a changed or removed key is a new version).
+MODEL_SCHEMA_VERSION = 1
 
 
 def parse_band(text: str) -> tuple[float, float]:
@@ -186,7 +188,8 @@ def _freqs(args) -> np.ndarray:
 
 
 def _header(model: VehicleModel) -> dict[str, Any]:
-    out: dict[str, Any] = {"params": model.params.name, "carbody": model.carbody, "suspension": model.suspension, "track": model.track,
+    out: dict[str, Any] = {"schema_version": MODEL_SCHEMA_VERSION,
+                           "params": model.params.name, "carbody": model.carbody, "suspension": model.suspension, "track": model.track,
            "bars": model.bars, "bogies": model.bogies}
     if model.bar_params is not None:
         out["bar_params"] = {k: (None if math.isinf(v) else v) for k, v in model.bar_params.as_dict().items()}

@@ -53,6 +53,8 @@ from processing.model.response import wheelset_transfer
 from processing.track import contact_filter_power, incoherent_spectrum, scaled_spectrum, spectrum_psd_per_hz
 
 log = logging.getLogger(__name__)
+#: Version of `carbody model fit --json` (a changed or removed key is a new version).
+FIT_SCHEMA_VERSION = 1
 
 __all__ = [
     "ExcitationModel", "FIT_NAMES", "DEFAULT_FIT", "BinData", "FitResult", "predicted_psd_fine", "hann_kernel_matrix",
@@ -213,6 +215,7 @@ class FitResult:
 
     def to_json(self) -> dict:
         return {
+            "schema_version": FIT_SCHEMA_VERSION,
             "parameters": self.parameters,
             "residual": self.residual,
             "unidentifiable": [u["name"] for u in self.unidentifiable],

@@ -101,7 +101,7 @@ def test_check_pass_and_each_fail(carbody, env, tmp_path, fake_server, device):
 
     def items(res):
         doc = json.loads(res.stdout)
-        assert set(doc) == {"verdict", "items"} and doc["verdict"] in ("PASS", "WARN", "FAIL")
+        assert set(doc) == {"schema_version", "verdict", "items"} and doc["schema_version"] == 1 and doc["verdict"] in ("PASS", "WARN", "FAIL")
         for i in doc["items"]:
             assert set(i) == {"name", "verdict", "detail"}
         return doc["verdict"], {i["name"]: i for i in doc["items"]}

@@ -12,6 +12,7 @@ from processing.model.cli import main, parse_speeds_kmh
 def test_eigen_json(capsys):
     assert main(["eigen", "--json", "--params", "reference"]) == 0
     out = json.loads(capsys.readouterr().out)
+    assert out["schema_version"] == 1
     names = [m["name"] for m in out["modes"]]
     assert "carbody bounce" in names and "carbody bending" in names
     for m in out["modes"]:
