@@ -24,16 +24,17 @@ RATE = 10_000.0
 RUNS = 20
 PARALLEL = 8
 
+# What a kill -9 may lose: the chunk not yet flushed, the block being read, plus 0.4 s for the
+# queue and the fake's USB-like packets on a loaded machine.
+LOSS_BOUND_S = 0.5 + 0.5 + 0.4
+
 CONFIG = """
 [daq]
 sample_rate_hz = 10000.0
 grpc_block_seconds = 0.5  # as in logger/default.toml
 [recorder]
 flush_seconds = 0.5       # as in logger/default.toml
-"""
-# What a kill -9 may lose: the chunk not yet flushed, the block being read, plus 0.4 s for the
-# queue and the fake's USB-like packets on a loaded machine.
-LOSS_BOUND_S = 0.5 + 0.5 + 0.4 + "".join(f"""
+""" + "".join(f"""
 [[channels]]
 name = "ch{i}"
 physical_channel = "cDAQ1Mod1/ai{i}"
