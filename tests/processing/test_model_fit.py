@@ -127,7 +127,7 @@ def test_cli_json_and_exit_codes(one_fit, carbody, env, tmp_path):
                        capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert set(out) == {"parameters", "residual", "unidentifiable", "sessions"}
+    assert set(out) == {"schema_version", "parameters", "residual", "unidentifiable", "sessions"} and out["schema_version"] == 1
     assert set(out["parameters"]) == {"EI", "k_zc"}
     for p in out["parameters"].values():
         assert set(p) == {"value", "ci", "start", "fitted"} and p["ci"][0] <= p["value"] <= p["ci"][1]
