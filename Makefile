@@ -11,7 +11,7 @@ CI_VENVS := .ci-venvs
 EXTRA_VENVS := core ni report replay
 QUICK := -m "not slow" -p no:cacheprovider
 
-.PHONY: demo test quick soak lint lower-bounds extras bench install browser clean-venv
+.PHONY: demo test quick soak lint lower-bounds extras oma-check bench install browser clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,8 +25,9 @@ demo: $(STAMP)
 	$(BIN)/carbody demo
 
 # Lint, the quick suite, the soak tests, the quick suite again with every dependency at its
-# declared lower bound, and each extra in an environment of its own.
-test: lint quick soak lower-bounds extras
+# declared lower bound, each extra in an environment of its own, and the modal identification
+# cross-checked against pyOMA2 (its own environment: it pulls in pandas, scikit-learn ...).
+test: lint quick soak lower-bounds extras oma-check
 
 quick: $(STAMP) browser
 	$(BIN)/python -m pytest -q $(QUICK)
@@ -71,6 +72,9 @@ extras: $(foreach e,$(EXTRA_VENVS),$(CI_VENVS)/$(e)/.installed)
 	  echo "== carbody$$( [ $$e = core ] || echo "[$$e]" ) alone"; \
 	  $(CI_VENVS)/$$e/bin/python -m pytest -q -p no:cacheprovider tests/test_extras.py || exit 1; \
 	done
+
+oma-check: $(CI_VENVS)/oma-check/.installed
+	$(CI_VENVS)/oma-check/bin/python -m pytest -q -p no:cacheprovider tests/processing/analysis/test_modal_pyoma.py
 
 # The report test opens the HTML report in headless Chromium (Debian's package).
 browser:
