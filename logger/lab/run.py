@@ -38,6 +38,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from gps.clock import time_ns as host_time_ns  # the one host clock (sub-ms on Windows too)
 
 from .. import ConfigError, LoggerError
 from .. import format as fmt
@@ -298,7 +299,7 @@ class LabRun:
             log.warning("%s: %s", kind, message)
 
     def _device_ns(self) -> int:
-        return self.t0_ns + int(self._generated_cache / self.ao_rate * 1e9) if self.t0_ns else time.time_ns()
+        return self.t0_ns + int(self._generated_cache / self.ao_rate * 1e9) if self.t0_ns else host_time_ns()
 
     def _block(self, topic: str, first_index: int, rate: float, samples: np.ndarray) -> None:
         t = self.t0_ns + int(round(first_index / rate * 1e9))
@@ -348,7 +349,7 @@ class LabRun:
         self.t0_ns = 0
         self._open_part()
         self._event("START", f"lab session {self.session_id}: {len(self.schedule.steps)} recordings, "
-                             f"{self.schedule.duration_s:.0f} s of drive", t_ns=time.time_ns())
+                             f"{self.schedule.duration_s:.0f} s of drive", t_ns=host_time_ns())
         status, reason = "success", "plan completed"
         try:
             reason2 = self._loop()
@@ -384,7 +385,7 @@ class LabRun:
         for k in ("accel", "force"):
             self.tasks[k].start()
         ao.start()
-        self.t0_ns = time.time_ns()
+        self.t0_ns = host_time_ns()
         last_flush = time.monotonic()
         stop_reason = None
         flush_s = self.cfg.lab.recorder.flush_seconds
