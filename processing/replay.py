@@ -47,6 +47,7 @@ from logger import LoggerError
 from logger.reader import BlockRecord, Recording
 
 from . import ProcessingError  # noqa: F401
+from .speed import latest_per_epoch
 from .replay_filters import FirDecimator, WindowRms, anti_alias_taps, decimation_factor, psd_db  # noqa: F401
 from .replay_time import (TIMELINE_DISTANCE, TIMELINE_SAMPLE, TIMELINE_UTC, RouteClock,  # noqa: F401
                           clock_offset_ns, cumulative_distance_m, route_clock)
@@ -280,7 +281,8 @@ def replay(recording: Recording, stream, cfg: ReplayConfig = ReplayConfig(), pro
         summary.notes.append("no GPS position: nothing on the map" + ("" if clock.distance_timeline else ", no distance_m timeline"))
 
     # GPS: speed of the valid fixes that have one (never a speed not measured), positions, track.
-    fixes = [f for f in recording.fixes if f.valid and f.speed_known and f.gps_time_ns > 0]
+    # One point per epoch: a revision (the epoch completed by a later sentence) replaces the earlier.
+    fixes = [f for f in latest_per_epoch(recording.fixes) if f.valid and f.speed_known and f.gps_time_ns > 0]
     if fixes:
         t = np.array([f.gps_time_ns for f in fixes], np.int64)
         order = np.argsort(t, kind="stable")

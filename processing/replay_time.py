@@ -46,12 +46,15 @@ class RouteClock:
 
     @property
     def positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(utc_ns, lat, lon, cumulative distance m) in time order."""
+        """(utc_ns, lat, lon, cumulative distance m) in time order, one per GPS epoch (the last
+        recorded: a revision of an epoch replaces the earlier record)."""
         if self._arrays is None:
             t = np.array(self._utc, np.int64)
             o = np.argsort(t, kind="stable")
-            lat, lon = np.array(self._lat, float)[o], np.array(self._lon, float)[o]
-            self._arrays = (t[o], lat, lon, cumulative_distance_m(lat, lon))
+            t, lat, lon = t[o], np.array(self._lat, float)[o], np.array(self._lon, float)[o]
+            last = np.append(np.diff(t) > 0, True) if len(t) else np.zeros(0, bool)
+            t, lat, lon = t[last], lat[last], lon[last]
+            self._arrays = (t, lat, lon, cumulative_distance_m(lat, lon))
         return self._arrays
 
     def utc(self, host_ns) -> np.ndarray:

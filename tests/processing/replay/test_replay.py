@@ -14,6 +14,7 @@ from logger import format as fmt
 from logger.reader import Recording, iter_part, load_channel
 from processing.analysis import analyse
 from processing.replay import anti_alias_taps, main
+from processing.speed import latest_per_epoch
 
 TUNNEL = Tunnel(start_s=50.0, length_s=15.0)
 CHANNEL = "carbody_mid_z"
@@ -100,11 +101,11 @@ def test_distance_follows_the_simulated_route(entities, session):
 
 def test_gps_counts_match_the_recording(entities, expected, session):
     rec, _, _ = expected
-    valid_with_speed = [f for f in rec.fixes if f.valid and f.speed_known and f.gps_time_ns > 0]
+    valid_with_speed = [f for f in latest_per_epoch(rec.fixes) if f.valid and f.speed_known and f.gps_time_ns > 0]
     assert entities["/gps/speed_kmh"].rows == len(valid_with_speed)
     speeds = np.sort(entities["/gps/speed_kmh"].column("Scalars:scalars"))
     np.testing.assert_allclose(speeds, np.sort([f.speed_mps * 3.6 for f in valid_with_speed]))
-    n_fix = rec.message_count(fmt.TOPIC_FIX)
+    n_fix = len({p.gps_time_ns for p in rec.positions})  # one per epoch (revisions replace)
     assert entities["/gps/position"].rows == n_fix
     # The tunnel leaves a hole in the fixes: the track on the map is two lines.
     first = next(iter_part(rec.parts[0].path, topics={fmt.TOPIC_FIX}))[1]
@@ -218,7 +219,7 @@ def test_a_session_cut_by_kill_9_replays_what_was_recovered(killed_part, tmp_pat
     idx, _ = load_channel(rec, CHANNEL)
     e = rrd_entities(rrd)
     assert e[f"/accel/{CHANNEL}"].rows == len(idx) > 0
-    assert e["/gps/position"].rows == rec.message_count(fmt.TOPIC_FIX)
+    assert e["/gps/position"].rows == len({p.gps_time_ns for p in rec.positions})
 
 
 def test_refuses_to_write_inside_the_session(session, capsys):

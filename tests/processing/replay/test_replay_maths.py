@@ -141,3 +141,17 @@ def test_a_gap_is_not_filtered_across_and_times_restart_at_the_block(tmp_path, r
     first, t, _ = runs[1]
     assert ts[k] == t + round((si[k] - first) / fs * 1e9)
     assert summary.rows["/accel/z"] == len(si)
+
+
+def test_a_revised_gps_epoch_is_one_position_the_last_recorded():
+    # A receiver that completes an epoch with a later sentence has it recorded twice (a
+    # revision): the map and the distance timeline keep the last record of each GPS time.
+    clock = RouteClock(offset_ns=0, distance_timeline=True)
+    t0 = 1_700_000_000_000_000_000
+    for k, (lat, lon) in enumerate([(44.40, 26.10), (44.41, 26.10), (44.42, 26.10)]):
+        clock.add_position(t0 + k * 10**9, lat, lon)
+    clock.add_position(t0 + 10**9, 44.4105, 26.10)  # epoch 1 again, revised
+    t, lat, lon, d = clock.positions
+    assert list(t) == [t0, t0 + 10**9, t0 + 2 * 10**9]
+    assert list(lat) == [44.40, 44.4105, 44.42]
+    assert d[-1] == pytest.approx((44.42 - 44.40) * 111_195, rel=2e-3)  # no back-and-forth added
