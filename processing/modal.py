@@ -160,21 +160,34 @@ def sequence_group(f: np.ndarray, psds: np.ndarray, df: float, segments_per_psd:
 
 
 class LongSegments:
-    """Streaming long-segment periodograms over contiguous runs of samples: Hann segments of
-    ``segment_s`` (rounded up to a fast FFT length), 50 % overlap, constant detrend, one-sided
-    density up to ``fmax_hz`` — numerically ``scipy.signal.welch`` over each run, summed over
-    runs. Feed the clean sequences in time order with :meth:`add`; a sequence that does not
-    continue the previous one (``contiguous=False``) starts a new run. Memory: one segment."""
+    """Streaming long-segment periodograms over contiguous runs of samples: the samples are first
+    decimated (a linear-phase Kaiser FIR low-pass, 80 dB, flat to 1e-4 below ``fmax_hz``, run
+    with its state across the sequences of a run, to about 4 × ``fmax_hz``: the modes need no
+    more, and a 160-s FFT at 25 kS/s would cost more than the rest of the analysis), then cut
+    into Hann segments of ``segment_s`` (rounded up to a fast FFT length), 50 % overlap,
+    constant detrend, one-sided density up to ``fmax_hz`` — numerically ``scipy.signal.welch`` of
+    each run's decimated samples, summed over runs. Feed the clean sequences in time order with
+    :meth:`add`; a sequence that does not continue the previous one (``contiguous=False``)
+    starts a new run. Memory: one segment."""
 
     def __init__(self, fs: float, segment_s: float, fmax_hz: float):
-        import scipy.fft
+        from scipy import signal
 
         from .spectra import _hann
 
-        self.fs = float(fs)
-        self.nperseg = int(scipy.fft.next_fast_len(int(round(segment_s * fs)), real=True))
+        self.fs_in = float(fs)
+        self.q = max(1, int(self.fs_in // (4.0 * fmax_hz)))
+        self.fs = self.fs_in / self.q
+        self.fir = np.array([1.0])
+        if self.q > 1:
+            width = (self.fs - 2.0 * fmax_hz) / (self.fs_in / 2)  # pass to fmax, stop where aliases reach fmax
+            numtaps, beta = signal.kaiserord(80.0, width)
+            numtaps |= 1  # odd: linear phase, integer delay
+            self.fir = signal.firwin(numtaps, self.fs / 2, window=("kaiser", beta), fs=self.fs_in)
+        self.nperseg = int(round(segment_s * self.fs))  # (decimated: a short FFT of any length is fast)
         self.hop = self.nperseg - self.nperseg // 2
         self.win, s2 = _hann(self.nperseg)
+        self._rho_hop = float((np.dot(self.win[self.hop:], self.win[:self.nperseg - self.hop]) / s2) ** 2)
         self.norm = self.fs * s2
         f = np.arange(self.nperseg // 2 + 1) * (self.fs / self.nperseg)
         self.keep = int(np.searchsorted(f, fmax_hz, side="right"))
@@ -184,7 +197,10 @@ class LongSegments:
         self.segment_runs: list[int] = []
         self.runs: list[int] = []
         self.covered: list = []  # members (e.g. sequence indices) of runs that gave ≥ 1 segment
-        self._buf = np.zeros(0)
+        self._tail = np.zeros(0)  # undecimated input still needed by the filter (starts on a multiple of q)
+        self._buf = np.zeros(0)  # decimated samples not yet in a segment
+        self._last: np.ndarray | None = None  # the run's last segment's samples
+        self._pair_rho = 0.0  # Σ over pairs of neighbouring segments of their periodograms' correlation
         self._run_segments = 0
         self._members: list = []
         self._covered_s = 0.0
@@ -195,38 +211,79 @@ class LongSegments:
     def segment_s(self) -> float:
         return self.nperseg / self.fs
 
+    def _decimate(self, x: np.ndarray) -> np.ndarray:
+        """The filter's outputs at every q-th input that x completes (none in the first
+        len(fir) − 1 samples of a run: the filter settling)."""
+        if self.q == 1:
+            return x
+        from scipy import signal
+
+        xx = np.concatenate([self._tail, x]) if len(self._tail) else x
+        # xx[0] is on a multiple of q; output i (at xx index i q) needs xx[i q − len(fir) + 1 … i q]
+        i0 = -(-(len(self.fir) - 1) // self.q)
+        i_max = (len(xx) - 1) // self.q
+        if i_max < i0:
+            self._tail = xx
+            return np.zeros(0)
+        out = signal.upfirdn(self.fir, xx, 1, self.q)[i0:i_max + 1]
+        self._tail = xx[(i_max + 1 - i0) * self.q:]  # the next output is then again the i0-th
+        return out
+
     def add(self, x: np.ndarray, member=None, contiguous: bool = True) -> None:
         import time
 
-        import scipy.fft
 
         t0 = time.perf_counter()
         if not contiguous:
             self.close_run()
-        self._buf = np.concatenate([self._buf, np.asarray(x, dtype=np.float64)]) if len(self._buf) else np.asarray(x, np.float64)
-        self._run_s += len(x) / self.fs
+        d = self._decimate(np.asarray(x, dtype=np.float64))
+        self._buf = np.concatenate([self._buf, d]) if len(self._buf) else d
+        self._run_s += len(x) / self.fs_in
         if member is not None:
             self._members.append(member)
         n = self.nperseg
         while len(self._buf) >= n:
-            seg = self._buf[:n]
-            X = scipy.fft.rfft((seg - seg.mean()) * self.win)[:self.keep]
-            p = (X.real ** 2 + X.imag ** 2) / self.norm
-            last = self.keep if (n % 2 or self.keep < n // 2 + 1) else self.keep - 1
-            p[1:last] *= 2.0
-            self.total += p
-            self.segment_psds.append(p)
-            self.segment_runs.append(len(self.runs))
-            self._run_segments += 1
+            self._segment(self._buf[:n])
+            if self._run_segments > 1:
+                self._pair_rho += self._rho_hop
+            self._last = self._buf[:n]
             self._buf = self._buf[self.hop:]
         self.seconds += time.perf_counter() - t0
 
+    def _segment(self, seg: np.ndarray) -> None:
+        import scipy.fft
+
+        n = self.nperseg
+        X = scipy.fft.rfft((seg - seg.mean()) * self.win)[:self.keep]
+        p = (X.real ** 2 + X.imag ** 2) / self.norm
+        last = self.keep if (n % 2 or self.keep < n // 2 + 1) else self.keep - 1
+        p[1:last] *= 2.0
+        self.total += p
+        self.segment_psds.append(p)
+        self.segment_runs.append(len(self.runs))
+        self._run_segments += 1
+
+    def _overlap_rho(self, shift: int) -> float:
+        """Correlation of the periodograms of two segments ``shift`` samples apart (flat spectrum)."""
+        w = self.win
+        n = self.nperseg
+        return float((np.dot(w[shift:], w[:n - shift]) / np.dot(w, w)) ** 2) if shift < n else 0.0
+
     def close_run(self) -> None:
+        # the run's end: one more segment aligned to its last sample when the samples after the
+        # last segment add at least an eighth of a segment (else up to a hop of data is lost per run)
+        n = self.nperseg
+        shift = len(self._buf) - (n - self.hop)
+        if self._run_segments and self._last is not None and shift >= n // 8:
+            self._segment(np.concatenate([self._last[:self.hop], self._buf])[-n:])  # contiguous from the last start
+            self._pair_rho += self._overlap_rho(shift)
         if self._run_segments:
             self.runs.append(self._run_segments)
             self.covered.extend(self._members)
             self._covered_s += self._run_s
         self._buf = np.zeros(0)
+        self._tail = np.zeros(0)
+        self._last = None
         self._run_segments = 0
         self._members = []
         self._run_s = 0.0
@@ -241,11 +298,12 @@ class LongSegments:
         psd = self.total / n
         if power_gain is not None:
             psd = psd / power_gain(self.f)
-        rho = welch_overlap_correlation(self.nperseg)
         units = np.array(self.segment_psds)
         if power_gain is not None:
             units = units / power_gain(self.f)
-        return SpectrumGroup(self.f.copy(), psd, equivalent_segments(self.runs, rho), self.segment_s, n, self._covered_s,
+        # Welch's overlap correction, each pair of neighbours with its own correlation
+        k_eff = n * n / (n + 2.0 * self._pair_rho)
+        return SpectrumGroup(self.f.copy(), psd, k_eff, self.segment_s, n, self._covered_s,
                              units=units, unit_runs=np.array(self.segment_runs))
 
 

@@ -281,3 +281,33 @@ def test_bins_of_enough_sequences_get_their_own_damping():
         est, ci = getattr(big, f"{name}_damping"), getattr(big, f"{name}_damping_ci")
         assert abs(est / z - 1) < 0.2 and ci[0] < est < ci[1], (name, est, ci)
         assert getattr(small, f"{name}_damping") is None and getattr(small, f"{name}_identified")
+
+
+def test_long_segments_decimate_exactly_and_flat():
+    """At 2 kS/s the long segments are computed from samples decimated to about 4 × fmax by a
+    FIR run across the sequences of a run: fed in 20-s sequences they equal the one-shot
+    filtering of the whole run (no seams), the filter is flat to 1e-3 in power up to fmax and
+    suppresses what would alias below fmax by 75 dB, and the result is Welch's PSD of the
+    decimated run (plus one segment aligned to the run's end)."""
+    from scipy import signal
+
+    fs, fmax = 2000.0, 16.0
+    x = np.random.default_rng(4).standard_normal(int(400 * fs))
+    acc = modal.LongSegments(fs, 160.0, fmax)
+    assert acc.q == 31 and acc.fs == pytest.approx(fs / 31)
+    for i, chunk in enumerate(np.split(x, 20)):
+        acc.add(chunk, contiguous=i > 0)
+    g = acc.group()
+    L = len(acc.fir)
+    i0 = -(-(L - 1) // acc.q)
+    d = signal.upfirdn(acc.fir, x, 1, acc.q)[i0:(len(x) - 1) // acc.q + 1]
+    n, hop = acc.nperseg, acc.nperseg - acc.nperseg // 2
+    starts = list(range(0, len(d) - n + 1, hop))
+    if len(d) - starts[-1] - n >= n // 8:  # the run's end: one more segment aligned to it
+        starts.append(len(d) - n)
+    p = np.mean([signal.periodogram(d[s:s + n], acc.fs, "hann", detrend="constant")[1] for s in starts], axis=0)
+    assert g.segments == len(starts) == 4 and np.allclose(g.psd, p[:len(g.f)], rtol=1e-9)
+    assert 3.0 < g.k_eff < 4 / (1 + 2 / 36 * 3 / 4)  # the last two overlap by more than half
+    fr, h = signal.freqz(acc.fir, worN=np.r_[np.linspace(0, fmax, 200), np.linspace(acc.fs - fmax, fs / 2, 400)], fs=fs)
+    power = np.abs(h) ** 2
+    assert np.all(np.abs(power[:200] - 1) < 1e-3) and np.all(power[200:] < 3e-8)
