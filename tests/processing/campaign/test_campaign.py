@@ -164,9 +164,6 @@ def test_three_sessions_equal_their_own_analysis_then_only_the_fourth(sessions, 
     capsys.readouterr()
     assert main(["report", "--campaign", str(tmp_path), "--out", str(tmp_path / "page2")]) == 2
     assert "not a campaign folder" in capsys.readouterr().err
-    # pandas reads each dataset as one table
-    pd = pytest.importorskip("pandas")
-    assert len(pd.read_parquet(out / "sequences")) == seq.num_rows
 
     # a fourth session: only it is analysed
     before = {t: _rows(out, t) for t in ("sequences", "bins", "comfort_zones")}
@@ -180,6 +177,9 @@ def test_three_sessions_equal_their_own_analysis_then_only_the_fourth(sessions, 
         assert len(after[t]) == len(before[t])
         for x, y in zip(before[t], after[t]):
             assert all(_close(x[k], y[k]) for k in x), t
+    # pandas reads each dataset as one table (last: the checks above need no pandas)
+    pd = pytest.importorskip("pandas")
+    assert len(pd.read_parquet(out / "sequences")) == pq.read_table(out / "sequences").num_rows == len(_rows(out, "sequences"))
 
 
 def _free_port() -> int:
