@@ -88,3 +88,56 @@ class PregeneratedBlocks:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+
+
+def write_session(path, *, rate: float, hours: float, session_id: str, label: str, t0_ns: int, samples) -> None:
+    """Write a synthetic one-channel session (``carbody_mid_z``) straight through
+    ``logger.recorder.PartWriter``: 10-minute parts of 0.1-s blocks ``samples(i0, t_s) -> (x, v)``
+    (float32 m/s², speed m/s) and a 1-Hz GPS velocity record; written as ``path.partial`` and
+    renamed, so an interrupted run leaves no half session to be taken as cached."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    from logger import format as fmt
+    from logger.config import load_config
+    from logger.recorder import PartWriter
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    cfg, raw = load_config(None)
+    ch = "carbody_mid_z"
+    block = int(rate * 0.1)
+    part_blocks = int(600 / 0.1)
+    n_blocks = int(hours * 3600 / 0.1)
+    topics = [fmt.accel_topic(ch), fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT]
+    header = {
+        fmt.META_SESSION: {"session_id": session_id, "sample_rate_hz": repr(float(rate)), "channels": ch,
+                           "label": label, "config_json": json.dumps(cfg.to_dict())},
+        fmt.META_CHANNEL_PREFIX + ch: {"coupling": "AC", "sensor_model": "Brüel & Kjær 4514", "topic": fmt.accel_topic(ch)},
+        fmt.META_GPS: {"present": "true"},
+    }
+    writer = None
+    for k in range(n_blocks):
+        if k % part_blocks == 0:
+            if writer is not None:
+                writer.close({"exit_status": "continued"})
+            writer = PartWriter(tmp / fmt.PART_PATTERN.format(index=k // part_blocks), topics, header, raw)
+        i0 = k * block
+        x, v = samples(i0, (i0 + np.arange(block)) / rate)
+        t_ns = t0_ns + int(round(i0 * 1e9 / rate))
+        writer.write(fmt.accel_topic(ch), t_ns, t_ns, fmt.encode_accel_block(
+            first_sample_time_ns=t_ns, first_sample_index=i0, sample_rate_hz=rate, samples=np.asarray(x, np.float32),
+            speed_valid=True, speed_mps=v, speed_age_s=0.0))
+        if k % 10 == 0:  # one GPS epoch per second
+            recv = t_ns + 100_000_000
+            vel = fmt.GpsVelocity(gps_time_ns=t_ns, receive_time_ns=recv, epoch_receive_time_ns=recv, valid=True,
+                                  speed_known=True, speed_mps=v, source="RMC", quality=1, satellites=9, hdop=0.9)
+            writer.write(fmt.TOPIC_VELOCITY, recv, t_ns, vel.SerializeToString())
+        if k % 50 == 0:
+            writer.flush()
+    writer.close({"exit_status": "success", "first_sample_time_ns": str(t0_ns)})
+    tmp.rename(path)

@@ -43,22 +43,11 @@ def speed_at(t_s: float) -> float:
 def generate(path: Path, hours: float, rate: float) -> None:
     """Write the synthetic session (about 11 MB per minute at 25 kS/s, zstd barely shrinks noise)."""
     sys.path.insert(0, str(ROOT))
-    from logger import format as fmt
-    from logger.config import load_config
-    from logger.recorder import PartWriter
-
-    tmp = path.with_name(path.name + ".partial")
-    if tmp.exists():
-        import shutil
-
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    cfg, raw = load_config(None)
-    ch = "carbody_mid_z"
     from scipy import signal
 
+    from _blocks import write_session
+
     rng = np.random.default_rng(7)
-    block = int(rate * 0.1)
     filters = []
     for fn, zeta in MODES:
         w = 2 * np.pi * fn
@@ -67,42 +56,17 @@ def generate(path: Path, hours: float, rate: float) -> None:
         b = np.array([1.0, 0.0, -1.0])
         _, h = signal.freqz(b, a, worN=1 << 15, fs=rate)
         filters.append([b / np.sqrt(np.mean(np.abs(h) ** 2)), a, np.zeros(2)])
-    part_blocks = int(600 / 0.1)
-    n_blocks = int(hours * 3600 / 0.1)
-    topics = [fmt.accel_topic(ch), fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT]
-    header = {
-        fmt.META_SESSION: {"session_id": f"bench-{rate:g}", "sample_rate_hz": repr(float(rate)), "channels": ch,
-                           "label": f"benchmark {hours:g} h at {rate:g} S/s", "config_json": json.dumps(cfg.to_dict())},
-        fmt.META_CHANNEL_PREFIX + ch: {"coupling": "AC", "sensor_model": "Brüel & Kjær 4514", "topic": fmt.accel_topic(ch)},
-        fmt.META_GPS: {"present": "true"},
-    }
-    writer = None
-    for k in range(n_blocks):
-        if k % part_blocks == 0:
-            if writer is not None:
-                writer.close({"exit_status": "continued"})
-            writer = PartWriter(tmp / fmt.PART_PATTERN.format(index=k // part_blocks), topics, header, raw)
-        i0 = k * block
-        t = (i0 + np.arange(block)) / rate
+
+    def samples(i0, t):
         v = speed_at(t[0])
-        x = 0.02 * rng.standard_normal(block)
+        x = 0.02 * rng.standard_normal(len(t))
         for (fb, fa, zi), g in zip(filters, (0.05 * v / 30, 0.03 * (v / 30) ** 2)):
-            y, zi[:] = signal.lfilter(fb, fa, rng.standard_normal(block), zi=zi)
+            y, zi[:] = signal.lfilter(fb, fa, rng.standard_normal(len(t)), zi=zi)
             x += g * y
-        x = x.astype(np.float32)
-        t_ns = T0_NS + int(round(i0 * 1e9 / rate))
-        writer.write(fmt.accel_topic(ch), t_ns, t_ns, fmt.encode_accel_block(
-            first_sample_time_ns=t_ns, first_sample_index=i0, sample_rate_hz=rate, samples=x, speed_valid=True,
-            speed_mps=v, speed_age_s=0.0))
-        if k % 10 == 0:  # one GPS epoch per second
-            recv = t_ns + 100_000_000
-            vel = fmt.GpsVelocity(gps_time_ns=t_ns, receive_time_ns=recv, epoch_receive_time_ns=recv, valid=True,
-                                  speed_known=True, speed_mps=v, source="RMC", quality=1, satellites=9, hdop=0.9)
-            writer.write(fmt.TOPIC_VELOCITY, recv, t_ns, vel.SerializeToString())
-        if k % 50 == 0:
-            writer.flush()
-    writer.close({"exit_status": "success", "first_sample_time_ns": str(T0_NS)})
-    tmp.rename(path)
+        return x.astype(np.float32), v
+
+    write_session(path, rate=rate, hours=hours, session_id=f"bench-{rate:g}", label=f"benchmark {hours:g} h at {rate:g} S/s",
+                  t0_ns=T0_NS, samples=samples)
 
 
 CHILD = r"""

@@ -18,7 +18,6 @@ Usage: python benchmarks/bench_campaign.py [--sessions 50] [--hours 3] [--rate 2
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -37,54 +36,20 @@ def generate(path: Path, hours: float, rate: float, k: int) -> None:
     """Session ``k``: its own noise seed, start (k days after T0), speed order (rotated by k) and
     resonance levels, so no two sessions share content."""
     sys.path.insert(0, str(ROOT))
-    from logger import format as fmt
-    from logger.config import load_config
-    from logger.recorder import PartWriter
+    from _blocks import write_session
 
-    tmp = path.with_name(path.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    cfg, raw = load_config(None)
-    ch = "carbody_mid_z"
     rng = np.random.default_rng(1000 + k)
     speeds = SPEEDS_KMH[k % len(SPEEDS_KMH):] + SPEEDS_KMH[:k % len(SPEEDS_KMH)]
-    t0_ns = T0_NS + k * 86_400_000_000_000
     bending = 8.45 * (1 + 0.002 * ((k % 5) - 2))  # a little drift from run to run
-    block = int(rate * 0.1)
-    part_blocks = int(600 / 0.1)
-    n_blocks = int(hours * 3600 / 0.1)
-    topics = [fmt.accel_topic(ch), fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT]
-    header = {
-        fmt.META_SESSION: {"session_id": f"bench-campaign-{k:03d}", "sample_rate_hz": repr(float(rate)), "channels": ch,
-                           "label": f"campaign benchmark {k}", "config_json": json.dumps(cfg.to_dict())},
-        fmt.META_CHANNEL_PREFIX + ch: {"coupling": "AC", "sensor_model": "Brüel & Kjær 4514", "topic": fmt.accel_topic(ch)},
-        fmt.META_GPS: {"present": "true"},
-    }
-    writer = None
-    for b in range(n_blocks):
-        if b % part_blocks == 0:
-            if writer is not None:
-                writer.close({"exit_status": "continued"})
-            writer = PartWriter(tmp / fmt.PART_PATTERN.format(index=b // part_blocks), topics, header, raw)
-        i0 = b * block
-        t = (i0 + np.arange(block)) / rate
+
+    def samples(i0, t):
         v = speeds[int(t[0] // 900) % len(speeds)] / 3.6
         x = (0.05 * v / 30 * np.sin(2 * np.pi * 1.75 * t) + 0.03 * (v / 30) ** 2 * np.sin(2 * np.pi * bending * t)
-             + 0.02 * rng.standard_normal(block)).astype(np.float32)
-        t_ns = t0_ns + int(round(i0 * 1e9 / rate))
-        writer.write(fmt.accel_topic(ch), t_ns, t_ns, fmt.encode_accel_block(
-            first_sample_time_ns=t_ns, first_sample_index=i0, sample_rate_hz=rate, samples=x, speed_valid=True,
-            speed_mps=v, speed_age_s=0.0))
-        if b % 10 == 0:  # one GPS epoch per second
-            recv = t_ns + 100_000_000
-            vel = fmt.GpsVelocity(gps_time_ns=t_ns, receive_time_ns=recv, epoch_receive_time_ns=recv, valid=True,
-                                  speed_known=True, speed_mps=v, source="RMC", quality=1, satellites=9, hdop=0.9)
-            writer.write(fmt.TOPIC_VELOCITY, recv, t_ns, vel.SerializeToString())
-        if b % 50 == 0:
-            writer.flush()
-    writer.close({"exit_status": "success", "first_sample_time_ns": str(t0_ns)})
-    tmp.rename(path)
+             + 0.02 * rng.standard_normal(len(t)))
+        return x.astype(np.float32), v
+
+    write_session(path, rate=rate, hours=hours, session_id=f"bench-campaign-{k:03d}", label=f"campaign benchmark {k}",
+                  t0_ns=T0_NS + k * 86_400_000_000_000, samples=samples)
 
 
 def main() -> int:

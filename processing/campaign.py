@@ -485,8 +485,9 @@ def mode_drift(modes: list[dict]) -> tuple[list[dict], dict]:
 
 def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
     """Modal identification over the campaign: the session modal identification
-    (:func:`processing.modal.identify`: parametric fit of the averaged PSD, jackknife 90 %
-    intervals) run on the sequences every session's own identification used, pooled in date order.
+    (:func:`processing.modal.identify`: maximum-likelihood fit, window modelled, 90 % intervals
+    from the Fisher information) run on the 20-s PSDs of the sequences every session's own
+    identification used, pooled in date order (not on the sessions' long segments).
     Without processing.modal (an older analysis): the pooled mean PSD's peak in each band (no
     interval). Empty when the sessions' frequency grids differ."""
     usable = [r for r in results if r.get("frequencies_hz")]
