@@ -87,6 +87,20 @@ def test_session_modes_60_minutes(zb, ze):
     assert np.all(r[:, :, 2].sum(axis=0) >= 15), r[:, :, 2].sum(axis=0)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("zb, ze", CASES)
+def test_session_modes_3_hours(zb, ze):
+    """A session of the length of a Bucharest–Constanța run (3 h), 20 seeds: every criterion
+    of issue 13 in every seed for every case — f within 0.02 Hz (the broad modes too: their
+    scatter falls as 1/√T, 0.003–0.004 Hz here), ζ within 10 %, the intervals covering ζ and f
+    in at least 15 of 20."""
+    r = _run(zb, ze, 180, range(20))
+    assert np.all(np.abs(r[:, :, 0]) <= 0.02), np.round(r[:, :, 0], 4)
+    assert np.all(np.abs(r[:, :, 1]) <= 0.10), np.round(r[:, :, 1], 3)
+    assert np.all(r[:, :, 3].sum(axis=0) >= 15), r[:, :, 3].sum(axis=0)
+    assert np.all(r[:, :, 2].sum(axis=0) >= 15), r[:, :, 2].sum(axis=0)
+
+
 def test_sequence_psds_alone_are_unbiased_too():
     """Without contiguous runs (the 20-s sequences' 10-s Welch PSDs only, as when pooling
     sessions) the same likelihood with the window modelled: ζ within 10 %, f within 0.02 Hz
