@@ -68,6 +68,9 @@ def add_analysis_options(p) -> None:
                    help="correct the spectra for the AC coupling and sensor roll-off (values recorded with the channel, else defaults)")
     p.add_argument("--ac-coupling-hz", type=float, default=S, metavar="HZ", help="AC-coupling corner to use (overrides the recorded value; 0: none)")
     p.add_argument("--sensor-highpass-hz", type=float, default=S, metavar="HZ", help="sensor roll-off corner to use (0: none)")
+    p.add_argument("--modal-segment", type=float, default=S, metavar="SECONDS",
+                   help="long segments of the session modal identification over contiguous clean sequences "
+                        "(default 160; 0: the sequences' own PSDs only)")
     p.add_argument("--jobs", type=int, default=0, metavar="N", help="processes for several sessions (default: all cores)")
 
 
@@ -76,7 +79,7 @@ _FIELDS = {"channel": "channel", "sequence": "sequence_s", "df": "df_hz", "bin_w
            "bin_edges": "bin_edges_kmh", "bounce_band": "bounce_band_hz", "bending_band": "bending_band_hz",
            "rms_band": "rms_band_hz", "max_speed_gap": "max_speed_gap_s", "max_speed_range": "max_speed_range_kmh",
            "include_flagged": "include_flagged", "chain_correction": "chain_correction",
-           "ac_coupling_hz": "ac_coupling_hz", "sensor_highpass_hz": "sensor_highpass_hz"}
+           "ac_coupling_hz": "ac_coupling_hz", "sensor_highpass_hz": "sensor_highpass_hz", "modal_segment": "modal_segment_s"}
 
 
 def analysis_options(args: argparse.Namespace) -> dict:

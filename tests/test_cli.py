@@ -213,6 +213,16 @@ def test_band_options_take_lo_colon_hi_and_the_old_comma(capsys, good_part):
     assert_one_line_error(rc, err, "analysis option rms_band_hz: must be (low, high) in Hz with 0 <= low < high")
 
 
+def test_modal_segment_option_reaches_the_analysis(good_part, capsys):
+    from processing.analyse_cli import analysis_config
+    from processing.cli import build_parser
+
+    args = build_parser().parse_args(["analyse", str(good_part), "--modal-segment", "0"])
+    assert analysis_config(args).modal_segment_s == 0.0
+    rc, out, err = run(capsys, "analyse", str(good_part), "--modal-segment", "5")
+    assert_one_line_error(rc, err, "analysis option modal_segment_s: 5 s is shorter than a sequence")
+
+
 def test_help_defaults_are_the_analysis_defaults():
     # The CLI passes only what the user gives; the figures its help shows must be AnalysisConfig's.
     import re
@@ -227,6 +237,7 @@ def test_help_defaults_are_the_analysis_defaults():
               "max_speed_range": c.max_speed_range_kmh}
     for dest, value in expect.items():
         assert float(re.search(r"default ([0-9.]+)\)", helps[dest])[1]) == value, dest
+    assert float(re.search(r"default ([0-9.]+);", helps["modal_segment"])[1]) == c.modal_segment_s
     for dest, value in {"bounce_band": c.bounce_band_hz, "bending_band": c.bending_band_hz, "rms_band": c.rms_band_hz}.items():
         lo, hi = re.search(r"default ([0-9.]+):([0-9.]+)\)", helps[dest]).groups()
         assert (float(lo), float(hi)) == value, dest
