@@ -328,7 +328,6 @@ class NidaqSource:
         self._held_back_s = 0.0
         self._modules: dict[str, tuple[str, str]] = {}
         self._start_returned_ns: int | None = None
-        self._reads = 0
         self._delay_ns = 0
         self._fast_copy = False
         self._buffer_samples = 0
@@ -713,7 +712,6 @@ class NidaqSource:
             return
         n = self._n
         blocks = 1
-        self._reads += 1
         if self._catch_up:
             # Behind the clock (the last read returned at once, or after a gap): read every whole
             # block waiting, in one call. Caught up, a read waits for its block and no attribute
