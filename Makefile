@@ -11,7 +11,7 @@ CI_VENVS := .ci-venvs
 EXTRA_VENVS := core ni report replay
 QUICK := -m "not slow" -p no:cacheprovider
 
-.PHONY: demo test quick soak lint lower-bounds extras oma-check bench install browser clean-venv
+.PHONY: demo test test-long quick soak lint lower-bounds extras oma-check hardware-tier bench install browser clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,10 +24,15 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/carbody demo
 
-# Lint, the quick suite, the soak tests, the quick suite again with every dependency at its
-# declared lower bound, each extra in an environment of its own, and the modal identification
-# cross-checked against pyOMA2 (its own environment: it pulls in pandas, scikit-learn ...).
-test: lint quick soak lower-bounds extras oma-check
+# The README's test command: lint and the quick suite (about 10 minutes on 2 cores).
+test: lint quick
+
+# The long checks (about 30 minutes more on 2 cores; .ci/run runs both): the soak tests, seed
+# studies and fuzz tests (marked slow), the quick suite again with every dependency at its
+# declared lower bound, each extra in an environment of its own, the modal identification
+# cross-checked against pyOMA2 (its own environment: it pulls in pandas, scikit-learn ...), and
+# the NI hardware tier against the in-process fake (sim://) and the fake gRPC server.
+test-long: soak lower-bounds extras oma-check hardware-tier
 
 quick: $(STAMP) browser
 	$(BIN)/python -m pytest -q $(QUICK)
@@ -75,6 +80,12 @@ extras: $(foreach e,$(EXTRA_VENVS),$(CI_VENVS)/$(e)/.installed)
 
 oma-check: $(CI_VENVS)/oma-check/.installed
 	$(CI_VENVS)/oma-check/bin/python -m pytest -q -p no:cacheprovider tests/processing/analysis/test_modal_pyoma.py
+
+# tests/logger/ni/test_hardware.py is opt-in (--daq): here against sim:// and the fake NI gRPC
+# Device Server (carbody sim-daq), so the hardware tier cannot rot before a chassis is plugged in.
+hardware-tier: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider tests/logger/ni/test_hardware.py --daq=sim://
+	$(BIN)/python .ci/with_fake_daq.py $(BIN)/python -m pytest -q -p no:cacheprovider tests/logger/ni/test_hardware.py --daq={grpc}
 
 # The report test opens the HTML report in headless Chromium (Debian's package).
 browser:

@@ -12,7 +12,7 @@ from scipy import signal
 
 from logger import format as fmt
 from logger.reader import decode_block, decode_fix, part_paths, read_messages
-from processing.spectra import find_peak
+from processing.analysis.spectra import find_peak
 
 
 def baseline(path, rate: float, sequence_s: float = 20.0, df_hz: float = 0.1) -> list[tuple[float, float, float | None]]:

@@ -2,13 +2,13 @@
 
 A 3-hour recording at 2 kS/s and one at 25 kS/s (synthetic modal responses: white noise through
 two resonances, bounce 1.75 Hz ζ 0.1 and bending 8.45 Hz ζ 0.02 — exact poles, see
-``processing.modal`` — growing with speed, plus white noise; speed steps 30…140 km/h from 1-Hz GPS
+``processing.analysis.modal`` — growing with speed, plus white noise; speed steps 30…140 km/h from 1-Hz GPS
 velocity records) are written once
 straight through ``logger.recorder.PartWriter`` in 10-minute parts and cached under
 benchmarks/out/ (git-ignored). Each case runs in its own process, so that its peak memory
 (``ru_maxrss`` of that process, from ``os.wait4``) is its own:
 
-- ``carbody``: ``Recording(path)`` + ``processing.analysis.analyse`` (streaming, one core);
+- ``carbody``: ``Recording(path)`` + ``processing.analysis.session.analyse`` (streaming, one core);
 - ``baseline`` (benchmarks/baseline_analysis.py): the obvious way — decode every message,
   concatenate the whole channel, ``scipy.signal.welch`` per 20-s sequence, r.m.s., speed by
   ``np.interp``, the bending peak. It computes less than carbody (no band/Wb r.m.s., comfort,
@@ -77,10 +77,10 @@ mode, path = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter()
 if mode == "carbody":
     from logger.reader import Recording
-    from processing.analysis import analyse
+    from processing.analysis.session import analyse
     a = analyse(Recording(path))
     rows = [(s.rms_ms2, s.speed_kmh, s.bending_hz) for s in a.sequences if s.duration_s >= 20]
-    from processing.analysis import speed_bins, track_sequence
+    from processing.analysis.session import speed_bins, track_sequence
     t1 = time.perf_counter()
     for s in a.sequences:  # again, to time them: what analyse spent on them
         track_sequence(s, a.frequencies_hz, a.modes, a.config)

@@ -60,7 +60,7 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from processing.campaign import CampaignOptions, run_campaign
+    from processing.campaign.run import CampaignOptions, run_campaign
 
     tag = f"{args.hours:g}h-{args.rate:g}"
     sessions = OUT / tag

@@ -30,7 +30,7 @@ from logger.config import load_config  # noqa: E402
 from logger.reader import Recording  # noqa: E402
 from logger.recorder import Recorder  # noqa: E402
 from logger.simulate import SimulatedTrain  # noqa: E402
-from processing.analysis import AnalysisConfig, analyse  # noqa: E402
+from processing.analysis.session import AnalysisConfig, analyse  # noqa: E402
 from processing.model.excitation import load_excitation  # noqa: E402
 from processing.model.fit import bins_from_analyses, fit_bins  # noqa: E402
 from processing.model.params import load_params  # noqa: E402

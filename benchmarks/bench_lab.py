@@ -19,7 +19,7 @@ from pathlib import Path
 
 from logger.lab.config import load_lab_config
 from logger.lab.run import LabRun
-from processing.lab import analyse_lab
+from processing.lab.analysis import analyse_lab
 
 
 def main() -> int:

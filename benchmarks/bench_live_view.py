@@ -29,7 +29,7 @@ def run(rate: float, seconds: float, out: Path, live: bool) -> dict:
     taps = []
     if live:
         from logger.cli import LiveViewOptions
-        from processing.live_view import LiveView
+        from processing.replay.live_view import LiveView
 
         taps.append(LiveView.create(LiveViewOptions("save", out.with_suffix(".rrd")), cfg))
     src = PregeneratedBlocks(rate, seconds=seconds, paced=True, seed=3)  # exactly `seconds` of blocks

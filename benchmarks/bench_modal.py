@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from processing import modal  # noqa: E402
-from processing.spectra import welch_psd  # noqa: E402
+from processing.analysis import modal  # noqa: E402
+from processing.analysis.spectra import welch_psd  # noqa: E402
 
 CASES = ((0.05, 0.01), (0.1, 0.02), (0.2, 0.05))  # (bounce ζ at 1.75 Hz, bending ζ at 8.45 Hz)
 FS = 100.0

@@ -1,6 +1,6 @@
 """Benchmark of the per-bin damping intervals (prints figures; not a test): bins of N 20-s
 sequences of a synthetic modal response (their 10-s Welch PSDs averaged), fitted as
-processing.analysis._bin_damping does (the session model, K = N × 2.84); bias, scatter and
+processing.analysis.session._bin_damping does (the session model, K = N × 2.84); bias, scatter and
 90 %-interval coverage of ζ over seeds, for the six cases of bench_modal.py.
 
 Usage: python benchmarks/bench_modal_bins.py [--sequences 15] [--seeds 40]
@@ -16,8 +16,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from processing import modal  # noqa: E402
-from processing.spectra import welch_psd  # noqa: E402
+from processing.analysis import modal  # noqa: E402
+from processing.analysis.spectra import welch_psd  # noqa: E402
 
 FS = 100.0
 

@@ -56,8 +56,8 @@ def bench(session: Path) -> dict:
     import rerun as rr
 
     from logger.reader import Recording
-    from processing.analysis import analyse
-    from processing.replay import replay
+    from processing.analysis.session import analyse
+    from processing.replay.session import replay
 
     rrd = OUT / f"{session.name}.rrd"
     res = {}

@@ -1,6 +1,6 @@
 """Cramér–Rao bounds of the session modal fit's model on the synthetic cases (prints figures;
 not a test): the Fisher information of the two-mode model (numerators a0, a1, a2 free, floor)
-of the exact PSD of ``processing.modal.synthetic_modal_response`` over 0.5–15 Hz and T seconds
+of the exact PSD of ``processing.analysis.modal.synthetic_modal_response`` over 0.5–15 Hz and T seconds
 of data, T ∫ w wᵀ df with w = ∂log S/∂θ (Whittle); its inverse bounds any unbiased estimator's
 variance. "a1 only" fixes a0 = a2 = 0 (a model that knows the excitation is white).
 
@@ -17,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from processing import modal  # noqa: E402
+from processing.analysis import modal  # noqa: E402
 
 FS = 100.0
 

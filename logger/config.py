@@ -171,7 +171,7 @@ class SimulationConfig:
 
 @dataclass(frozen=True)
 class AnalysisSettings:
-    """Defaults for the analysis recorded with the run (``[analysis]``; processing.analysis)."""
+    """Defaults for the analysis recorded with the run (``[analysis]``; processing.analysis.session)."""
 
     # MARK kinds (the event's tag) whose sequences are flagged ``marker`` and kept out of the
     # bins, the modal identification and the comfort zones.

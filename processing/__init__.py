@@ -14,3 +14,13 @@ class ProcessingError(Exception):
 
 class AnalysisError(ProcessingError, ValueError):
     """Input that cannot be analysed; the message says which and why."""
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("carbody")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "unknown"

@@ -25,7 +25,6 @@ written under a temporary name and renamed when complete; an existing file is re
 
 from __future__ import annotations
 
-import argparse
 import datetime as dt
 import math
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ import numpy as np
 from logger import LoggerError
 from logger.reader import Recording
 
-from . import AnalysisError
+from processing import AnalysisError
 
 FLAG_NAMES = ("speed_unknown", "after_gap", "clipping", "settling")
 FORMATS = ("csv", "mat")
@@ -70,29 +69,6 @@ def _utc_ns(text: str, name: str) -> int:
     return int(round(d.timestamp() * 1e6)) * 1000
 
 
-def register(sub) -> None:
-    p = sub.add_parser("export", help="a session's samples with time, speed and flags as CSV or MATLAB .mat",
-                       description=__doc__.split("\n\n")[0].replace("``", ""))
-    p.add_argument("session", metavar="SESSION", help="a session folder or one part")
-    p.add_argument("--format", choices=FORMATS, required=True, help="csv or mat (MATLAB, scipy.io)")
-    p.add_argument("--channel", action="append", default=[], metavar="NAME", help="channel to export (repeatable; default all)")
-    p.add_argument("--start", metavar="ISO8601", help="first sample to export, GPS UTC (default: the first)")
-    p.add_argument("--end", metavar="ISO8601", help="end of the export, GPS UTC, exclusive (default: the last sample)")
-    p.add_argument("--out", required=True, metavar="FILE", help="FILE.csv or FILE.mat (refused if it exists, unless --force)")
-    p.add_argument("--force", action="store_true", help="replace an existing FILE")
-    p.set_defaults(func=cmd_export)
-
-
-def cmd_export(args: argparse.Namespace) -> int:
-    import sys
-
-    opts = ExportOptions(session=Path(args.session), out=Path(args.out), format=args.format, channels=tuple(args.channel),
-                         start=args.start, end=args.end, force=args.force, progress=sys.stderr.isatty())
-    n, path = export(opts)
-    print(f"exported {n} samples to {path}")
-    return 0
-
-
 def _settling_intervals(rec: Recording) -> list[tuple[int, int]]:
     return [(e.time_ns, e.time_ns + int(e.duration_s * 1e9)) for e in rec.events if e.kind == "SETTLING" and e.duration_s > 0]
 
@@ -107,8 +83,8 @@ def _range_ms2(rec: Recording, channel: str) -> float:
 
 def export(opts: ExportOptions) -> tuple[int, Path]:
     """Write the export; returns (samples written, path)."""
-    from .output import output_file, temporary_beside
-    from .speed import recording_speed
+    from processing.output import output_file, temporary_beside
+    from processing.speed import recording_speed
 
     out = output_file(opts.out, force=opts.force, what="the export")
     try:

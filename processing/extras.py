@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 
-from . import ProcessingError
+from processing import ProcessingError
 
 #: top-level module -> the extra that installs it
 EXTRA_OF = {"nidaqmx": "ni", "grpc": "ni", "serial": "serial", "matplotlib": "report", "pyarrow": "report", "rerun": "replay",

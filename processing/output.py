@@ -29,7 +29,7 @@ from typing import Iterator
 
 from logger import format as fmt
 
-from . import ProcessingError
+from processing import ProcessingError
 
 MANIFEST = ".carbody-output.json"
 

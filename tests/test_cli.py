@@ -155,7 +155,7 @@ def test_warnings_carry_no_module_name(capsys):
 
 
 def test_an_internal_error_is_exit_3_one_line(capsys, monkeypatch):
-    import processing.analyse_cli as analyse_cli
+    import processing.cli.analyse as analyse_cli
 
     def broken(args):
         raise ValueError("write to closed file")  # a bug, not the user's input: never exit 2
@@ -206,7 +206,7 @@ def test_info_json_has_a_schema_version(capsys, good_part):
 
 
 def test_band_options_take_lo_colon_hi_and_the_old_comma(capsys, good_part):
-    from processing.analyse_cli import parse_band
+    from processing.cli.common import parse_band
 
     assert parse_band("0.8:2.5", "--bounce-band") == parse_band("0.8,2.5", "--bounce-band") == (0.8, 2.5)
     rc, out, err = run(capsys, "analyse", str(good_part), "--rms-band", "20:0.5")
@@ -214,7 +214,7 @@ def test_band_options_take_lo_colon_hi_and_the_old_comma(capsys, good_part):
 
 
 def test_modal_segment_option_reaches_the_analysis(good_part, capsys):
-    from processing.analyse_cli import analysis_config
+    from processing.cli.common import analysis_config
     from processing.cli import build_parser
 
     args = build_parser().parse_args(["analyse", str(good_part), "--modal-segment", "0"])
@@ -227,7 +227,7 @@ def test_help_defaults_are_the_analysis_defaults():
     # The CLI passes only what the user gives; the figures its help shows must be AnalysisConfig's.
     import re
 
-    from processing.analysis import AnalysisConfig
+    from processing.analysis.session import AnalysisConfig
     from processing.cli import build_parser
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
@@ -264,7 +264,7 @@ def test_output_survives_a_cp1252_stream(tmp_path, carbody, env, record_fast):
 def test_progress_is_quiet_when_not_a_terminal():
     import io
 
-    from processing.batch import Progress
+    from processing.analysis.batch import Progress
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -338,3 +338,42 @@ def test_info_shows_start_chain_route_and_software(capsys, tmp_path, record_fast
     assert (k["sensor_serial"], k["calibration_date"], float(k["sensitivity"]), k["range_ms2"]) == ("3012", "2024-03-01", 10.21, 490.0)
     rc, out, err = run(capsys, "info", str(tmp_path / "s"))
     assert "start 2024-06-14T06:30:00.000Z (local " in out and "s/n 3012" in out and "calibrated 2024-03-01" in out
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_debug_anywhere_on_the_line(capsys, good_part, where):
+    # --debug is the program's option: before the command or after it, never "unrecognized".
+    def line(*words):
+        return ["--debug", *words] if where == "before" else [*words, "--debug"]
+
+    rc, out, err = run(capsys, *line("info", str(good_part), "--json"))
+    assert rc == 0 and json.loads(out)["channels"][0]["samples"] > 0
+    assert "unrecognized arguments" not in err
+    for cmd in (["analyse"], ["report", "--out", "x"], ["export", "--format", "csv", "--out", "x.csv"], ["replay"]):
+        rc, out, err = run(capsys, *line(*cmd, "/no/such/session"))
+        assert rc == 2 and "unrecognized arguments" not in err, (cmd, err)
+        assert err.strip().splitlines()[-1].startswith("carbody: error: ")
+    for cmd in (["model", "eigen", "--json"], ["gps", "--file", str(DATA / "gpsd" / "neo-m8n.log"), "--json"]):
+        rc, out, err = run(capsys, *line(*cmd))
+        assert rc == 0 and "unrecognized arguments" not in err, (cmd, err)
+
+
+def test_debug_keeps_bad_input_exit_2_and_shows_an_internal_error(capsys, monkeypatch):
+    import processing.cli.analyse as analyse_cli
+
+    rc, out, err = run(capsys, "analyse", "--no-such-option", "--debug")
+    assert_one_line_error(rc, err, "unrecognized arguments: --no-such-option")
+
+    def broken(args):
+        raise ValueError("write to closed file")
+
+    monkeypatch.setattr(analyse_cli, "cmd_analyse", broken)
+    rc, out, err = run(capsys, "analyse", "x", "--debug")
+    assert rc == 3 and "Traceback" in err and err.strip().splitlines()[-1].startswith("carbody: internal error: ValueError")
+
+
+def test_debug_after_a_double_dash_is_an_argument():
+    from processing.cli import split_debug
+
+    assert split_debug(["mark", "S", "--debug"]) == (["mark", "S"], True)
+    assert split_debug(["mark", "S", "--", "--debug"]) == (["mark", "S", "--", "--debug"], False)

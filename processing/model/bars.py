@@ -43,7 +43,7 @@ from typing import Any, Iterable, Mapping
 
 from processing import AnalysisError
 
-from .params import read_param_toml
+from processing.model.params import read_param_toml
 
 __all__ = [
     "BAR_MODELS",

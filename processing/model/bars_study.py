@@ -4,7 +4,7 @@ studies, section 7.6 and figs. 7.7–7.10, for any car).
 For each value of one bar parameter (``bars.k_z``, ``bars.K``, ``bars.l``, ``bars.h`` or any
 other bar parameter) it computes the carbody's coupled bending frequency, the r.m.s. of the
 carbody acceleration at a point (mid-carbody by default) and the ride comfort index
-N_MVZ = 6·a_Wb (``processing.weighting.comfort_index_nmvz``) at the given speeds, beside the
+N_MVZ = 6·a_Wb (``processing.analysis.weighting.comfort_index_nmvz``) at the given speeds, beside the
 same car without bars.
 """
 
@@ -131,13 +131,13 @@ def add_parser(sub, add_common) -> None:
     p.add_argument("--speeds", "--speed", dest="speed", default="120,160,200,250", help="km/h: KMH,KMH,... or MIN:MAX:STEP")
     p.add_argument("--point", default="middle", help="middle, bogie1, bogie2 or x in m (default middle)")
     p.add_argument("--band", default="0.1:20", help="r.m.s. band FMIN:FMAX in Hz (default 0.1:20)")
-    from processing.track import TRACK_SPECTRA
+    from processing.model.track import TRACK_SPECTRA
 
     p.add_argument("--irregularity", choices=tuple(TRACK_SPECTRA), default="ORE_B176_low")
 
 
 def _cmd_bars_study(args) -> int:
-    from processing.model.cli import model_from_args, parse_band, parse_point, parse_speeds_kmh
+    from processing.cli.model import model_from_args, parse_band, parse_point, parse_speeds_kmh
 
     name = args.param[len("bars."):] if args.param.startswith("bars.") else None
     if name is None or name not in BAR_PARAMS:

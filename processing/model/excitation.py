@@ -3,10 +3,10 @@
 A parameter set may carry an ``[excitation]`` table (the line the car was measured on, as far
 as the set's author assumed it); a set without one gets the nominal values below. Fields:
 
-- ``track``: irregularity spectrum name (:mod:`processing.track`), ``track_level``: a scale
+- ``track``: irregularity spectrum name (:mod:`processing.model.track`), ``track_level``: a scale
   on its gain (track quality: 1 = the spectrum as published);
 - ``incoherent_ratio``, ``incoherent_wavelength_m``: the part of the irregularity each
-  wheelset sees on its own (:func:`processing.track.incoherent_spectrum`; coherence between
+  wheelset sees on its own (:func:`processing.model.track.incoherent_spectrum`; coherence between
   wheelsets γ² = 1/(1 + κ(Ω)), κ → ratio below the wavelength);
 - ``contact_length_m``: the wheel/rail contact patch the irregularity is averaged over.
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from processing import AnalysisError
 from processing.model.params import VehicleParams, builtin_param_sets
-from processing.track import track_spectrum
+from processing.model.track import track_spectrum
 
 __all__ = ["ExcitationModel", "load_excitation", "NOMINAL_EXCITATION"]
 

@@ -10,7 +10,7 @@ Forward model (:func:`predicted_psd_fine`, windowed by :func:`hann_kernel_matrix
   the bin's sequences as the analysis averages their PSDs;
 - the track: the starting set's irregularity spectrum (ORE B176 low unless told) times a
   level ``track_level``; the coherent part reaches the four wheelsets with their delays
-  (geometric filtering), an incoherent part (:func:`processing.track.incoherent_spectrum`:
+  (geometric filtering), an incoherent part (:func:`processing.model.track.incoherent_spectrum`:
   ratio and wavelength, nominal values unless fitted) reaches each wheelset on its own and
   fills the notches; the wheel/rail contact filter;
 - the measurement chain's low-frequency roll-off: first-order high-passes at the corners the
@@ -48,9 +48,9 @@ import numpy as np
 from processing import AnalysisError
 from processing.model.excitation import NOMINAL_EXCITATION, ExcitationModel, load_excitation
 from processing.model.matrices import VehicleModel
-from processing.model.params import PARAM_SECTIONS, VehicleParams, load_params, parse_overrides
+from processing.model.params import PARAM_SECTIONS, VehicleParams, load_params
 from processing.model.response import wheelset_transfer
-from processing.track import contact_filter_power, incoherent_spectrum, scaled_spectrum, spectrum_psd_per_hz
+from processing.model.track import contact_filter_power, incoherent_spectrum, scaled_spectrum, spectrum_psd_per_hz
 
 log = logging.getLogger(__name__)
 #: Version of `carbody model fit --json` (a changed or removed key is a new version).
@@ -58,7 +58,7 @@ FIT_SCHEMA_VERSION = 1
 
 __all__ = [
     "ExcitationModel", "FIT_NAMES", "DEFAULT_FIT", "BinData", "FitResult", "predicted_psd_fine", "hann_kernel_matrix",
-    "fit_bins", "fit_sessions", "bins_from_analyses", "write_fit_toml", "read_provenance", "register", "fit_report",
+    "fit_bins", "fit_sessions", "bins_from_analyses", "write_fit_toml", "read_provenance", "fit_report",
 ]
 
 #: Parameters of the vehicle the fit may adjust (names as ``--set`` takes them) …
@@ -126,7 +126,7 @@ def predicted_psd_fine(model: VehicleModel, f_fine: np.ndarray, speeds_kmh: np.n
             sp_inc = incoherent_spectrum(spec, excitation.incoherent_ratio, excitation.incoherent_wavelength_m)
             psd = psd + inc * np.nan_to_num(spectrum_psd_per_hz(f_fine[None, :], v[:, None], sp_inc))
     psd = psd * contact * (w**4)[None, :]
-    from processing.spectra import highpass_power_gain  # lazily: scipy is not needed to build the CLI parser
+    from processing.analysis.spectra import highpass_power_gain  # lazily: scipy is not needed to build the CLI parser
 
     chain = np.ones_like(f_fine)
     for fc in corners_hz:
@@ -390,7 +390,7 @@ def _initial_guess(fwd: "_Forward", names: Sequence[str]) -> np.ndarray:
     """Start the stiffnesses where the measured peaks are: EI scales the bending frequency
     squared, k_zc (approximately) the bounce frequency squared; the level matches the r.m.s."""
     from processing.model.response import find_mode, modes
-    from processing.spectra import find_peak
+    from processing.analysis.spectra import find_peak
 
     theta = np.zeros(len(names) + 1)
     weights = fwd.n_seq / fwd.n_seq.sum()
@@ -458,14 +458,14 @@ def bins_from_analyses(analyses, bin_width_kmh: float = 10.0) -> tuple[list[BinD
 def fit_sessions(paths: Sequence[str | Path], *, params: str | Path = "series_21_76", names: Sequence[str] = DEFAULT_FIT,
                  carbody: str = "flexible", suspension: str = "A", overrides=None, band_hz=(0.7, 16.0),
                  min_sequences: int = 2, df_hz: float = 0.05) -> tuple[FitResult, VehicleParams]:
-    """Analyse the sessions (``processing.analysis``, with ``df_hz``) and fit the model to them.
+    """Analyse the sessions (``processing.analysis.session``, with ``df_hz``) and fit the model to them.
 
     ``df_hz`` 0.05 (one 20-s Hann segment per sequence) rather than the analysis's default 0.1:
     a structural damping of 0.01 at 8.45 Hz has a half-power width of 0.17 Hz, which 10-s
     segments barely resolve; with 20-s segments the damping's error halves (measured on
     simulated runs: 20 % → 13 % worst of ten seeds)."""
     from logger.reader import Recording
-    from processing.analysis import AnalysisConfig, analyse
+    from processing.analysis.session import AnalysisConfig, analyse
 
     names = _check_names(names)
     start = load_params(params, overrides)
@@ -565,76 +565,10 @@ def read_provenance(source: str | Path) -> dict | None:
     return doc.get("provenance")
 
 
-# --- command line -----------------------------------------------------------------------------
-def register(sub) -> None:
-    """Add ``fit`` to the ``carbody model`` sub-commands."""
-    from processing.model.matrices import CARBODY_MODELS, SUSPENSION_MODELS
-
-    p = sub.add_parser("fit", help="fit model parameters to recorded sessions (per-bin PSDs, r.m.s. against speed)")
-    p.add_argument("sessions", nargs="+", metavar="SESSION", help="session folder(s), pooled")
-    p.add_argument("--fit", default=",".join(DEFAULT_FIT), metavar="NAME,...",
-                   help=f"parameters to fit (default {','.join(DEFAULT_FIT)}; any of {', '.join(FIT_NAMES)})")
-    p.add_argument("--params", default="series_21_76", help="starting parameter set: a built-in name or a TOML file (default series_21_76)")
-    p.add_argument("--carbody", choices=CARBODY_MODELS, default="flexible")
-    p.add_argument("--suspension", choices=SUSPENSION_MODELS, default="A")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one starting value (repeatable)")
-    p.add_argument("--band", default="0.7:16", help="fitted band FMIN:FMAX in Hz (default 0.7:16)")
-    p.add_argument("--df", type=float, default=0.05, help="frequency resolution of the fitted spectra, Hz (default 0.05: 20-s segments)")
-    p.add_argument("--out", metavar="FILE.toml", help="write the fitted parameter set (with [provenance])")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_cmd_fit)
-
-
-def _parse_band(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in text.split(":"))
-    except ValueError:
-        raise AnalysisError(f"--band expects FMIN:FMAX in Hz, got {text!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-        raise AnalysisError(f"--band needs 0 < FMIN < FMAX, got {text!r}")
-    return lo, hi
-
-
-def _cmd_fit(args) -> int:
-    names = _check_names(args.fit.split(","))
-    band = _parse_band(args.band)
-    if not (math.isfinite(args.df) and 0.01 <= args.df <= 1.0):
-        raise AnalysisError(f"--df must be between 0.01 and 1 Hz, got {args.df:g}")
-    for s in args.sessions:
-        if not Path(s).exists():
-            raise AnalysisError(f"{s}: no such session")
-    if args.out and not str(args.out).endswith(".toml"):
-        raise AnalysisError(f"--out {args.out}: give a .toml file name")
-    result, start = fit_sessions(args.sessions, params=args.params, names=names, carbody=args.carbody, suspension=args.suspension,
-                                 overrides=parse_overrides(args.set), band_hz=band, df_hz=args.df)
-    if args.out:
-        write_fit_toml(result, start, args.out)
-    if args.json:
-        print(json.dumps(result.to_json(), indent=2))
-        return 0
-    lo, hi = result.speed_range_kmh or (float("nan"), float("nan"))
-    print(f"# fit of {start.name} ({result.carbody} carbody, suspension {result.suspension}) to {len(result.sessions)} session(s), "
-          f"{len(result.bins)} speed bins, {lo:.0f}–{hi:.0f} km/h, band {band[0]:g}–{band[1]:g} Hz")
-    print(f"{'parameter':18s} {'start':>12s} {'fitted':>12s} {'95 % interval':>27s}")
-    for n, p in result.parameters.items():
-        ci = f"{p['ci'][0]:.5g} … {p['ci'][1]:.5g}" if p["fitted"] else "(kept at start)"
-        print(f"{n:18s} {p['start']:12.5g} {p['value']:12.5g} {ci:>27s}")
-    print(f"residual (r.m.s. of ln measured/predicted PSD): {result.residual:.3f}")
-    for u in result.unidentifiable:
-        print(f"not constrained by these data: {u['name']}: {u['reason']}")
-    strong = [(a, b, c) for a, d in result.correlation.items() for b, c in d.items() if a < b and abs(c) > 0.8]
-    for a, b, c in strong:
-        print(f"note: {a} and {b} are correlated ({c:+.2f}): the data constrain mostly their combination")
-    print(f"forward model: {FORWARD_MODEL}")
-    if args.out:
-        print(f"wrote {args.out}")
-    return 0
-
-
 # --- report ------------------------------------------------------------------------------------
 def _overlay(params: VehicleParams, excitation: ExcitationModel, label: str, freqs: np.ndarray, bin_speeds_kmh, band_hz,
              speed_range_kmh, corners_hz=(), noise_asd: float = 0.0, segment_s: float = 10.0) -> dict:
-    """One model's predictions in the layout of ``processing.report.model_overlay`` (so the
+    """One model's predictions in the layout of ``processing.report.html.model_overlay`` (so the
     report's figures draw it), computed with the fit's forward model (excitation, chain, window)."""
     from processing.model.response import modes
 

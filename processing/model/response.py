@@ -18,8 +18,8 @@ import numpy as np
 
 from processing import AnalysisError
 from processing.model.matrices import VehicleModel
-from processing.track import temporal_psd_per_hz
-from processing.weighting import comfort_index_nmvz, sperling_wz_from_psd, weighted_rms_from_psd
+from processing.model.track import temporal_psd_per_hz
+from processing.analysis.weighting import comfort_index_nmvz, sperling_wz_from_psd, weighted_rms_from_psd
 
 __all__ = [
     "Mode",
@@ -244,7 +244,7 @@ class RmsResult:
 
     @property
     def comfort(self) -> np.ndarray:
-        """Ride comfort index N_MVZ = 6·a_Wb (processing.weighting.comfort_index_nmvz)."""
+        """Ride comfort index N_MVZ = 6·a_Wb (processing.analysis.weighting.comfort_index_nmvz)."""
         return comfort_index_nmvz(self.rms_wb)
 
 

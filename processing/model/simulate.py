@@ -30,7 +30,7 @@ from processing import AnalysisError
 from processing.model.matrices import VehicleModel
 from processing.model.params import VehicleParams, load_params
 from processing.model.response import find_mode, modes, response_peak_hz
-from processing.track import RouteTrackProfile, TrackProfile, incoherent_spectrum, scaled_spectrum, track_spectrum
+from processing.model.track import RouteTrackProfile, TrackProfile, incoherent_spectrum, scaled_spectrum, track_spectrum
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ class ModelWaveform:
     ``params``: a :class:`VehicleParams`, a built-in set name (``"series_21_76"``,
     ``"reference"``) or a TOML path. ``points``: positions x (m from the carbody centre,
     positive forward), one channel each. ``track``: a spectrum name of
-    :mod:`processing.track`. ``noise_asd``: white sensor noise floor in (m/s²)/√Hz (seeded;
+    :mod:`processing.model.track`. ``noise_asd``: white sensor noise floor in (m/s²)/√Hz (seeded;
     0 disables it). ``track_seed`` defaults to ``seed``.
     """
 

@@ -9,7 +9,7 @@ import pytest
 from logger import ConfigError
 from logger.lab import bench
 from logger.lab.plan import DriveSchedule, parse_freqs
-from processing.lab import half_power_damping, interpolate_peak, tone_amplitude
+from processing.lab.analysis import half_power_damping, interpolate_peak, tone_amplitude
 
 
 @pytest.mark.parametrize("bars,f,a", [(False, 8.8, 2.119), (True, 13.2, 1.25)])

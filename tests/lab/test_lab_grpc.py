@@ -10,7 +10,7 @@ import pytest
 from logger.lab.config import load_lab_config, replace_plan
 from logger.lab.run import LabRun
 from logger.reader import Recording
-from processing.lab import analyse_lab, compare
+from processing.lab.analysis import analyse_lab, compare
 
 # Plans around the resonances: 0.2 Hz steps, 0.1 Hz near the peaks, wide enough for the
 # half-power points (bending ζ ≈ 0.034 without bars, 0.058 with).

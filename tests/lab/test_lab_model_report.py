@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from logger.lab import bench
-from processing.lab_model import predicted_accelerance
+from processing.lab.model import predicted_accelerance
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -18,7 +18,7 @@ from logger.lab.config import load_lab_config, replace_plan, validate
 from logger.lab.run import LabRun
 from logger.lab.sim_devices import ReadFault
 from logger.reader import Recording
-from processing.lab import analyse_lab
+from processing.lab.analysis import analyse_lab
 
 ROOT = Path(__file__).resolve().parents[2]
 

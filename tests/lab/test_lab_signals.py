@@ -13,7 +13,7 @@ from logger import ConfigError
 from logger.lab.config import load_lab_config
 from logger.lab.run import LabRun
 from logger.reader import Recording
-from processing.lab import h1_coherence
+from processing.lab.analysis import h1_coherence
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,7 +13,7 @@ from gps.simulated import NmeaSimulator, Tunnel
 from logger.reader import Recording, load_channel
 from logger.recorder import Recorder
 from logger.simulate import SimulatedTrain
-from processing.analysis import analyse
+from processing.analysis.session import analyse
 from processing.speed import speed_track
 
 TUNNEL = Tunnel(start_s=300.0, length_s=60.0)

@@ -10,8 +10,8 @@ from gps.events import SourceEvent
 from logger.reader import Recording, load_channel
 from logger.recorder import Recorder
 from logger.sources import AccelBlock, ChannelDescriptor
-from processing.analysis import AnalysisConfig, analyse
-from processing.spectra import find_peak, rms, welch_psd
+from processing.analysis.session import AnalysisConfig, analyse
+from processing.analysis.spectra import find_peak, rms, welch_psd
 from processing.speed import clock_mapping, speed_at
 
 

@@ -97,7 +97,7 @@ def test_the_decimated_spectrum_finds_bounce_and_bending_and_no_alias():
     """A 2000-S/s signal with the bounce (1.75 Hz), the bending (8.45 Hz) and a strong 190-Hz
     component (would alias to 10 Hz at 200 S/s without the low-pass): decimated block by block,
     the 20-s PSD peaks at the two modes and has nothing at 10 Hz."""
-    from processing.live_view import Decimator, LiveViewConfig, band_peak, sequence_psd
+    from processing.replay.live_view import Decimator, LiveViewConfig, band_peak, sequence_psd
 
     fs, cfg = 2000.0, LiveViewConfig()
     t = np.arange(int(20 * fs)) / fs
@@ -115,7 +115,7 @@ def test_the_decimated_spectrum_finds_bounce_and_bending_and_no_alias():
 
 
 def test_decimation_is_block_independent_and_matches_one_pass():
-    from processing.live_view import Decimator
+    from processing.replay.live_view import Decimator
 
     rng = np.random.default_rng(1)
     x = rng.standard_normal(50_000)
@@ -133,7 +133,7 @@ def test_decimation_is_block_independent_and_matches_one_pass():
 def test_a_slow_view_drops_its_own_frames_and_the_count_is_recorded(tmp_path, record_fast, simulated_config):
     import rerun as rr
 
-    from processing.live_view import LiveView, LiveViewConfig
+    from processing.replay.live_view import LiveView, LiveViewConfig
 
     class Slow(LiveView):
         def _handle(self, kind, item):
@@ -204,7 +204,7 @@ def test_live_serve_binds_localhost_only_and_stops_with_the_recording(tmp_path, 
     import urllib.request
 
     from logger.cli import LiveViewOptions
-    from processing.live_view import LiveView
+    from processing.replay.live_view import LiveView
 
     if sys.platform == "win32":
         pytest.skip("checks the listening sockets through /proc")

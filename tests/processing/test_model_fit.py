@@ -187,8 +187,8 @@ def test_ten_seeds_recovery_and_coverage(tmp_path):
 def test_report_shows_the_fitted_set_beside_its_start(one_fit, tmp_path):
     pytest.importorskip("matplotlib")
     from logger.reader import Recording
-    from processing.analysis import analyse
-    from processing.report import write_report
+    from processing.analysis.session import analyse
+    from processing.report.html import write_report
 
     result, start, _, rec, _ = one_fit
     fitted = write_fit_toml(result, start, tmp_path / "fitted.toml")

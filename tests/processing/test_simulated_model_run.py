@@ -16,7 +16,7 @@ from gps.route import Route, SpeedProfile
 from logger.reader import Recording
 from logger.recorder import Recorder
 from logger.simulate import SimulatedTrain
-from processing.analysis import analyse
+from processing.analysis.session import analyse
 from processing.cli import model_waveform_factory
 
 #: A plateau in every 10 km/h bin from 30 to 150 km/h.
@@ -110,7 +110,7 @@ def test_peaks_stand_at_the_modes_in_every_bin(run_21_76):
 
 def test_chapter_8_2_criteria_by_the_analysis_own_fields(run_21_76):
     """The same qualitative criteria judged by the analysis's own mode tracking (``<mode>_identified``,
-    ``dominant`` as processing.analysis defines them), not a local peak test."""
+    ``dominant`` as processing.analysis.session defines them), not a local peak test."""
     rec, a, train = run_21_76
     bins = {int(b.speed_min_kmh): b for b in a.bins if b.sequences >= 3}
     wanted = list(range(30, 150, 10))

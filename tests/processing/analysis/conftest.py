@@ -27,6 +27,6 @@ def short_run(tmp_path_factory, record_fast, simulated_config):
 
 @pytest.fixture(scope="session")
 def model_analysis(model_run):
-    from processing.analysis import analyse
+    from processing.analysis.session import analyse
 
     return analyse(Recording(model_run))

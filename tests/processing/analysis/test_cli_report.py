@@ -8,8 +8,8 @@ import tempfile
 
 import pytest
 
-from processing.analysis import AnalysisConfig
-from processing.batch import analyse_many
+from processing.analysis.session import AnalysisConfig
+from processing.analysis.batch import analyse_many
 from processing.cli import main
 
 

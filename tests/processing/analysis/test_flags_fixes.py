@@ -14,7 +14,7 @@ from logger.recorder import Recorder
 from logger.simulate import SimulatedTrain
 from logger.sources import AccelBlock, ChannelDescriptor
 from processing import AnalysisError
-from processing.analysis import AnalysisConfig, analyse
+from processing.analysis.session import AnalysisConfig, analyse
 
 T0 = 1_700_000_000_000_000_000
 
@@ -173,7 +173,7 @@ def _with_rate(a, factor):
 
 
 def test_sessions_with_slightly_different_rates_are_pooled_on_one_grid(event_run):
-    from processing.report import pooled_bins
+    from processing.report.html import pooled_bins
 
     a = analyse(event_run[0])
     b = _with_rate(a, 431.678 / 431.668)
@@ -193,7 +193,7 @@ def test_figures_with_degenerate_speed_ranges_say_so():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from processing.plots import speed_axis
+    from processing.report.plots import speed_axis
 
     fig, ax = plt.subplots()
     assert speed_axis(ax, [3.0, 3.2, 2.9]) and ax.get_xlim() == (0.0, 20.0)  # every speed under walking pace

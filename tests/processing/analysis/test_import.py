@@ -9,7 +9,7 @@ import pytest
 
 from logger import format as fmt
 from logger.reader import Recording, load_channel, part_paths, read_messages
-from processing.analysis import analyse
+from processing.analysis.session import analyse
 from processing.cli import main
 
 

@@ -1,6 +1,6 @@
-"""Session-level modal identification and per-bin / per-sequence tracking (processing.modal).
+"""Session-level modal identification and per-bin / per-sequence tracking (processing.analysis.modal).
 
-Synthetic modal responses (``processing.modal.synthetic_modal_response``: white noise through
+Synthetic modal responses (``processing.analysis.modal.synthetic_modal_response``: white noise through
 resonances whose poles are exact, so f_n and ζ are known) go through the same Welch PSDs as a
 recording's 20-s sequences; the criteria are issue 13's."""
 
@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from processing import modal
-from processing.spectra import amplitude_spectrum, welch_psd
+from processing.analysis import modal
+from processing.analysis.spectra import amplitude_spectrum, welch_psd
 
 FS, DF = 100.0, 0.1
 BANDS = [(0.8, 2.5), (6.0, 12.0)]
@@ -129,7 +129,7 @@ def test_fit_models_the_window_exactly(segment_s):
         assert fit.frequency_hz == pytest.approx([t[0] for t in truth], abs=1e-4)
         assert fit.damping_ratio == pytest.approx([t[1] for t in truth], rel=1e-3)
     # the half-power ζ read off a 10-s spectrum (what the old analysis did) is the window's
-    from processing.spectra import find_peak
+    from processing.analysis.spectra import find_peak
 
     f10 = np.arange(0, 50.0001, 0.1)
     nu, kern = modal.hann_kernel(*modal._SHORT_KERNEL)
@@ -277,7 +277,7 @@ def test_mode_json_shape():
 def test_bins_of_enough_sequences_get_their_own_damping():
     """A bin of 30 sequences (10 min) at one speed: ζ of each mode from the bin's mean PSD,
     near the truth, with an interval around it; a bin of 10 sequences gets none."""
-    from processing.analysis import AnalysisConfig, Sequence, session_modes, speed_bins, track_sequence
+    from processing.analysis.session import AnalysisConfig, Sequence, session_modes, speed_bins, track_sequence
 
     cfg = AnalysisConfig()
     x = modal.synthetic_modal_response(FS, 1200, [(1.75, 0.1, 1.0), (8.45, 0.02, 0.5)], seed=77, noise_rms=0.01)

@@ -7,8 +7,8 @@ import logging
 import numpy as np
 import pytest
 
-from processing import modal
-from processing.spectra import welch_psd
+from processing.analysis import modal
+from processing.analysis.spectra import welch_psd
 
 pyoma2 = pytest.importorskip("pyoma2")
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from logger.reader import Recording
-from processing import modal
-from processing.analysis import AnalysisConfig, analyse
+from processing.analysis import modal
+from processing.analysis.session import AnalysisConfig, analyse
 from processing.model.simulate import ModelWaveform
 
 BOGIE_X_M = 9.5  # the 21-76's bogie pivots at ±a_c = 9.5 m (processing/model/params/series_21_76.toml)
@@ -51,7 +51,7 @@ def test_two_channels_name_the_modes_from_the_phase(two_channel_run):
 
 def test_polarity_is_applied(two_channel_run, tmp_path):
     """A sensor recorded as mounted reversed (polarity -1) flips the measured phase back."""
-    from processing.analysis import naming_channels, session_modes
+    from processing.analysis.session import naming_channels, session_modes
 
     a = analyse(two_channel_run)
     orig = two_channel_run.channel_metadata

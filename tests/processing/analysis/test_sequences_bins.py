@@ -10,11 +10,11 @@ from logger.reader import Recording, load_channel
 from logger.recorder import Recorder
 from logger.sources import AccelBlock, ChannelDescriptor
 from processing import AnalysisError
-from processing.analysis import AnalysisConfig, analyse
-from processing.comfort import running_rms, wb_weighted
+from processing.analysis.session import AnalysisConfig, analyse
+from processing.analysis.comfort import running_rms, wb_weighted
 from processing.model.simulate import ModelWaveform
-from processing.spectra import welch_psd
-from processing.weighting import weighted_rms_from_psd
+from processing.analysis.spectra import welch_psd
+from processing.analysis.weighting import weighted_rms_from_psd
 
 
 def test_bin_peaks_follow_the_model_simulation(model_run, model_analysis):

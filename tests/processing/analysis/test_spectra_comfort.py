@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from processing.analysis import DEFAULT_AC_COUPLING_HZ, DEFAULT_SENSOR_HIGHPASS_HZ, AnalysisConfig, resolve_chain
-from processing.comfort import comfort_scale, n_mvz, running_rms, sperling_wz, wb_weighted
-from processing.spectra import amplitude_spectrum, chain_power_gain, find_peak, highpass_power_gain, welch_psd
-from processing.weighting import sperling_wz_from_psd, weighting_gain
+from processing.analysis.session import DEFAULT_AC_COUPLING_HZ, DEFAULT_SENSOR_HIGHPASS_HZ, AnalysisConfig, resolve_chain
+from processing.analysis.comfort import comfort_scale, n_mvz, running_rms, sperling_wz, wb_weighted
+from processing.analysis.spectra import amplitude_spectrum, chain_power_gain, find_peak, highpass_power_gain, welch_psd
+from processing.analysis.weighting import sperling_wz_from_psd, weighting_gain
 
 FS = 2000.0
 
@@ -126,7 +126,7 @@ class _Stream:
 
 
 def test_progress_bar_only_on_a_terminal():
-    from processing.batch import Progress
+    from processing.analysis.batch import Progress
 
     tty, pipe = _Stream(True), _Stream(False)
     for stream in (tty, pipe):

@@ -1,4 +1,4 @@
-"""carbody campaign (processing/campaign.py): the dataset equals each session's own analysis,
+"""carbody campaign (processing/campaign/run.py): the dataset equals each session's own analysis,
 the cache analyses only what is new, a local cluster and an external scheduler/worker pair give
 the same dataset, bad input is one line each."""
 
@@ -151,7 +151,7 @@ def test_three_sessions_equal_their_own_analysis_then_only_the_fourth(sessions, 
     # pooled identification over the campaign: every session's modal sequences together, with intervals
     pooled = {m["name"]: m for m in summary["pooled_modes"]}
     assert set(pooled) == {"bounce", "bending"} and pooled["bounce"]["sessions"] == 3
-    if "frequency_ci" in pooled["bounce"]:  # processing.modal on this carbody
+    if "frequency_ci" in pooled["bounce"]:  # processing.analysis.modal on this carbody
         assert pooled["bounce"]["sequences"] == sum(m["sequences"] for m in pq.read_table(out / "modes").to_pylist()
                                                     if m["name"] == "bounce")
         if pooled["bounce"]["identified"]:
@@ -286,7 +286,7 @@ def test_bad_input_one_line_each(sessions, tmp_path, capsys):
 
 
 def test_route_km_direction_and_mode_drift_arithmetic():
-    from processing.campaign import mode_drift, route_km, travel_direction
+    from processing.campaign.run import mode_drift, route_km, travel_direction
 
     st = BUCHAREST_CONSTANTA
     route = Route()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from processing.model.bars import BarParams, beam_model
-from processing.model.cli import main
+from processing.cli.model import main
 from processing.model.response import accelerance, find_mode, modes
 
 

@@ -8,11 +8,11 @@ import pytest
 
 from logger.config import ConfigError, load_config, validate
 from logger.reader import Recording
-from processing.analysis import AnalysisConfig, analyse
+from processing.analysis.session import AnalysisConfig, analyse
 from processing.model.bars import load_bar_params
 from processing.model.bars_report import bars_change, session_bars
 from processing.model.simulate import ModelWaveform
-from processing.report import write_report
+from processing.report.html import write_report
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""`carbody model` handlers, run stand-alone through processing.model.cli.main."""
+"""`carbody model` handlers, run stand-alone through processing.cli.model.main."""
 
 import json
 import subprocess
@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from processing.model.cli import main, parse_speeds_kmh
+from processing.cli.model import main, parse_speeds_kmh
 
 
 def test_eigen_json(capsys):
@@ -103,7 +103,7 @@ def test_bad_input_one_line_exit_2(capsys, argv, message):
 
 
 def test_module_entry_point_runs():
-    r = subprocess.run([sys.executable, "-m", "processing.model.cli", "eigen", "--params", "reference", "--set", "EI=-1"],
+    r = subprocess.run([sys.executable, "-m", "processing.cli.model", "eigen", "--params", "reference", "--set", "EI=-1"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.strip() == "carbody: error: parameter EI must be > 0, got -1"
     assert "Traceback" not in r.stderr
@@ -112,7 +112,7 @@ def test_module_entry_point_runs():
 def test_register_adds_model_subcommand(capsys):
     import argparse
 
-    from processing.model.cli import register
+    from processing.cli.model import register
 
     top = argparse.ArgumentParser(prog="carbody")
     sub = top.add_subparsers(dest="command")

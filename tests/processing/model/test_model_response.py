@@ -8,8 +8,8 @@ import pytest
 from processing import AnalysisError
 from processing.model.matrices import VehicleModel
 from processing.model.response import acceleration_psd, frf, rms_vs_speed, wheelset_transfer
-from processing.track import temporal_psd_per_hz
-from processing.weighting import weighted_rms_from_psd
+from processing.model.track import temporal_psd_per_hz
+from processing.analysis.weighting import weighted_rms_from_psd
 
 
 def test_quasi_static_carbody_follows_the_track(ref):

@@ -155,7 +155,7 @@ def test_bad_arguments():
 def test_incoherent_inputs_have_the_stated_coherence():
     # The inputs of two wheelsets, aligned in space (same track position), are coherent at long
     # wavelengths and 1/(1 + ratio) coherent well below the incoherence wavelength.
-    from processing.track import RouteTrackProfile, incoherent_spectrum, track_spectrum
+    from processing.model.track import RouteTrackProfile, incoherent_spectrum, track_spectrum
 
     base = track_spectrum("ORE_B176_low")
     inc = incoherent_spectrum(base, 3.0, 15.0)
@@ -173,7 +173,7 @@ def test_incoherent_inputs_have_the_stated_coherence():
 
 
 def test_route_profile_is_the_same_track_both_ways_and_in_any_order():
-    from processing.track import RouteTrackProfile, spatial_psd
+    from processing.model.track import RouteTrackProfile, spatial_psd
 
     a = RouteTrackProfile("ORE_B176_low", seed=4, origin_m=-1000.0)
     b = RouteTrackProfile("ORE_B176_low", seed=4, origin_m=-1000.0)

@@ -1,10 +1,10 @@
-"""processing.track: spectra, per-hertz conversion and the random profile."""
+"""processing.model.track: spectra, per-hertz conversion and the random profile."""
 
 import numpy as np
 import pytest
 import scipy.signal
 
-from processing.track import TRACK_SPECTRA, TrackProfile, spatial_psd, temporal_psd_per_hz
+from processing.model.track import TRACK_SPECTRA, TrackProfile, spatial_psd, temporal_psd_per_hz
 
 
 def test_ore_formula_value():

@@ -1,9 +1,9 @@
-"""processing.weighting against the check values of ISO 8041-1 and basic properties."""
+"""processing.analysis.weighting against the check values of ISO 8041-1 and basic properties."""
 
 import numpy as np
 import pytest
 
-from processing.weighting import (
+from processing.analysis.weighting import (
     sperling_bz_gain,
     sperling_wz_from_psd,
     sperling_wz_total,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from logger.reader import BlockRecord
-from processing.replay import (ChannelReplay, FirDecimator, ReplayConfig, ReplayError, ReplaySummary, RouteClock,
+from processing.replay.session import (ChannelReplay, FirDecimator, ReplayConfig, ReplayError, ReplaySummary, RouteClock,
                                WindowRms, anti_alias_taps, cumulative_distance_m, decimation_factor, haversine_m)
 
 

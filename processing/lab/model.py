@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from . import AnalysisError
+from processing import AnalysisError
 
 BAR_DEPTH_M = 0.05  # inferred
 STEEL_E_PA = 210e9
@@ -31,7 +31,7 @@ def bench_model(bars: bool, params=None):
     """The bench as a :class:`processing.model.matrices.VehicleModel` (chapter-6 beam model)."""
     from logger.lab.bench import THESIS_BENCH
 
-    from .model.bars import BarParams, beam_model
+    from processing.model.bars import BarParams, beam_model
 
     p = params or THESIS_BENCH
     L = p.length_m
@@ -56,7 +56,7 @@ def predicted_accelerance(bars: bool, freqs_hz, point_x: float = 0.5, params=Non
     """|a/F| (m/(N·s²)) at ``point_x`` (fraction of the length from the shaker's end)."""
     from logger.lab.bench import THESIS_BENCH
 
-    from .model.response import accelerance
+    from processing.model.response import accelerance
 
     p = params or THESIS_BENCH
     model = bench_model(bars, p)
@@ -66,7 +66,7 @@ def predicted_accelerance(bars: bool, freqs_hz, point_x: float = 0.5, params=Non
 
 
 def add_parser(sub) -> None:
-    """``carbody model accelerance`` (registered in processing/model/cli.py)."""
+    """``carbody model accelerance`` (registered in processing/cli/model.py)."""
     p = sub.add_parser("accelerance", help="force-input accelerance of the lab bench's scale carbody (thesis 8.3)",
                        description="Accelerance a/F of the 1:10 scale carbody (chapter-6 beam model, the simulated "
                                    "bench's inferred parameters) for a force at the shaker's end: what `carbody lab "

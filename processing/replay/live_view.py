@@ -14,7 +14,7 @@ What it shows (Rerun entities):
 - ``/spectrum/<channel>`` — the Welch PSD of the last ``window_s`` (one 20-s sequence, as the
   analysis cuts them) of the decimated stream, 0–``max_hz`` Hz, refreshed every ``refresh_s``
   seconds of data; ``/spectrum/<channel>/bounce`` and ``/bending`` are the same bars inside the
-  bounce and bending bands (``processing.analysis.AnalysisConfig``), coloured, so the bands are
+  bounce and bending bands (``processing.analysis.session.AnalysisConfig``), coloured, so the bands are
   marked; ``/peaks/<channel>/bounce_hz``, ``/bending_hz`` the peak frequency in each band;
 - ``/speed_kmh`` — the measured GPS speed; ``/map/position`` — the train on the map;
 - ``/events`` — the recording's events (faults, marks, rotations) as a text log;
@@ -35,7 +35,7 @@ from typing import Mapping
 import numpy as np
 from scipy import signal
 
-from . import ProcessingError
+from processing import ProcessingError
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +128,7 @@ class LiveView:
         """From ``logger.cli.LiveViewOptions``: a stream with its sink (viewer, web, file)."""
         import rerun as rr
 
-        from .analysis import AnalysisConfig
+        from processing.analysis.session import AnalysisConfig
 
         a = AnalysisConfig()
         cfg = LiveViewConfig(bounce_band_hz=(a.bounce_band_hz[0], a.bounce_band_hz[1]),
@@ -139,7 +139,7 @@ class LiveView:
         if options.mode == "save":
             rr.save(options.path, default_blueprint=bp, recording=stream)
         elif options.mode == "spawn":
-            from .replay import rerun_executable
+            from processing.replay.session import rerun_executable
 
             try:
                 rr.spawn(recording=stream, default_blueprint=bp, executable_path=rerun_executable())
@@ -357,7 +357,7 @@ def _serve_local(stream, bp, web_port: int, grpc_port: int):
     """A web viewer bound to 127.0.0.1 only: the ``rerun`` CLI's gRPC proxy with its web
     viewer, the stream connected to it. Returns the function that stops it."""
 
-    from .replay import rerun_executable
+    from processing.replay.session import rerun_executable
 
     for name, port in (("--live-port", web_port), ("gRPC port", grpc_port)):
         if not 0 < port < 65536:

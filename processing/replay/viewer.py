@@ -1,6 +1,6 @@
 """Control of the Rerun viewer for ``carbody replay``: where to save by default, which viewer
 binary to run and how to stop it — plain process calls, no POSIX process groups, so ``--serve``
-works the same on Windows (docs/replay.md). Rerun itself is imported only by processing/replay.py."""
+works the same on Windows (docs/replay.md). Rerun itself is imported only by processing/replay/session.py."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from . import ProcessingError
+from processing import ProcessingError
 
 
 class ReplayError(ProcessingError, ValueError):

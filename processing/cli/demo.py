@@ -6,23 +6,23 @@ import time
 from pathlib import Path
 
 
-def register(sub, waveform_factory=None) -> None:
+def register(sub, carbody_main, waveform_factory=None) -> None:
+    """``carbody_main``: the dispatcher (processing.cli.main), passed in so that no CLI module imports it."""
     p = sub.add_parser("demo", help="record a simulated run (--fast), analyse it, print the summary")
     p.add_argument("--duration", type=float, default=1200.0, metavar="SECONDS", help="simulated seconds (default 1200)")
     p.add_argument("--out", metavar="SESSION_DIR", help="where to record (default recordings/demo-<time>)")
     p.add_argument("--seed", type=int, default=1)
-    p.set_defaults(func=lambda a: run_demo(a.duration, Path(a.out) if a.out else None, a.seed))
+    p.set_defaults(func=lambda a: run_demo(carbody_main, a.duration, Path(a.out) if a.out else None, a.seed))
 
 
-def run_demo(duration_s: float, out: Path | None = None, seed: int = 1) -> int:
+def run_demo(main, duration_s: float, out: Path | None = None, seed: int = 1) -> int:
     """Record ``duration_s`` simulated seconds into ``out`` (default recordings/demo-<time>),
     analyse and print the per-speed-bin table. The recording is made by ``carbody record``
     itself, so the demo shows exactly what a user's command does."""
     from logger.reader import Recording
 
-    from . import AnalysisError
-    from .analysis import AnalysisConfig, analyse, format_table
-    from .cli import main
+    from processing import AnalysisError
+    from processing.analysis.session import AnalysisConfig, analyse, format_table
 
     if not 0 < duration_s < float("inf"):
         raise AnalysisError(f"demo: --duration must be a number of seconds > 0, got {duration_s:g}")

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import AnalysisError
-from .analysis import Analysis, session_modes, speed_bins
+from processing import AnalysisError
+from processing.analysis.session import Analysis, session_modes, speed_bins
 
 log = logging.getLogger(__name__)
 
@@ -28,11 +28,11 @@ log = logging.getLogger(__name__)
 def model_overlay(params: str, freqs: np.ndarray, bin_speeds_kmh, band_hz, speed_range_kmh, bars: str = "unknown") -> dict:
     """The vehicle model's predictions for the overlays: PSD at every bin's speed (low and high
     ORE B176 track), r.m.s. against speed over ``band_hz``, eigenfrequencies, PSD maxima."""
-    from .model.matrices import VehicleModel
-    from .model.params import load_params
-    from .model.response import acceleration_psd, modes, response_peak_hz, rms_vs_speed
+    from processing.model.matrices import VehicleModel
+    from processing.model.params import load_params
+    from processing.model.response import acceleration_psd, modes, response_peak_hz, rms_vs_speed
 
-    from .model.bars_report import overlay_model
+    from processing.model.bars_report import overlay_model
 
     model = overlay_model(params, bars) if bars == "fitted" else VehicleModel(load_params(params))
     eig = {}
@@ -122,8 +122,8 @@ def _table(header, rows) -> str:
 def write_report(analyses: list[Analysis], out_dir: str | Path, *, model_params: str | None = "series_21_76",
                  failed: list[str] | None = None) -> Path:
     """Write out_dir/report.html and out_dir/fig-*.png; returns the HTML's path."""
-    from . import plots
-    from .model.bars_report import bars_change_html
+    from processing.report import plots
+    from processing.model.bars_report import bars_change_html
 
     if not analyses:
         raise AnalysisError("nothing to report: no recording could be analysed")
@@ -155,7 +155,7 @@ def write_report(analyses: list[Analysis], out_dir: str | Path, *, model_params:
         ("modal-spectrum", "Modal identification: spectrum and fit", plots.modal_spectrum(analyses[0])),
         ("comfort-vs-speed", "Comfort against speed", plots.comfort_vs_speed(analyses)),
     ]
-    from .model.fit import fit_report  # a fitted set: its overlay beside the starting set's, its table (issue 14)
+    from processing.model.fit import fit_report  # a fitted set: its overlay beside the starting set's, its table (issue 14)
 
     fit = fit_report(model_params, freqs, [b.speed_kmh for b in bins], cfg.rms_band_hz,
                      [s.speed_kmh for a in analyses for s in a.sequences]) if len(freqs) else None

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import AnalysisError
+from processing import AnalysisError
 
 log = logging.getLogger(__name__)
 
@@ -402,7 +402,7 @@ def write_lab_report(paths, out_dir, *, model: bool = True) -> Path:
         ax.plot([a.response.peak_frequency_hz], [a.response.peak_accelerance], "x", color=c, ms=9)
         if model:
             try:
-                from .lab_model import bench_model, predicted_accelerance
+                from processing.lab.model import bench_model, predicted_accelerance
 
                 bars = "with" in (a.configuration or "") and "without" not in (a.configuration or "")
                 fm = np.linspace(max(lo - 1, 0.5), hi + 1, 600)

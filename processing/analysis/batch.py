@@ -16,8 +16,8 @@ from pathlib import Path
 from logger import LoggerError
 from logger.progress import Progress  # noqa: F401  (the one progress bar; re-exported here)
 
-from . import ProcessingError
-from .analysis import Analysis, AnalysisConfig, analyse
+from processing import ProcessingError
+from processing.analysis.session import Analysis, AnalysisConfig, analyse
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 def _analyse_path(path: str, cfg: AnalysisConfig, show_progress: bool = False, with_route: bool = False) -> Analysis:
     from logger.reader import Recording
 
-    from .analysis import route_positions
+    from processing.analysis.session import route_positions
 
     rec = Recording(path)
     bar = Progress(f"analysing {Path(path).name}", 1) if show_progress else None
@@ -117,7 +117,7 @@ def _write(rows: list[dict], stem: Path) -> list[Path]:
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
-    from .extras import available
+    from processing.extras import available
 
     if not available("pyarrow"):
         return [stem.with_suffix(".csv")]
@@ -131,7 +131,7 @@ def _write(rows: list[dict], stem: Path) -> list[Path]:
 
 def write_tables(analyses: list[Analysis], out_dir: str | Path) -> list[Path]:
     """sequences, bins and comfort_zones as CSV and Parquet (one row per item, all sessions)."""
-    from .extras import available, hint
+    from processing.extras import available, hint
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -3,8 +3,8 @@ map, the analysis's sequences and a spectrogram, and the logger's events, on sha
 
 The replay's Rerun logging and its command; the only replay module that imports ``rerun``
 (lazily, inside functions, so the rest of ``processing`` works without it). Its other jobs are
-modules of their own: the filters (processing/replay_filters.py), the time base
-(processing/replay_time.py) and the viewer control (processing/replay_viewer.py).
+modules of their own: the filters (processing/replay/filters.py), the time base
+(processing/replay/timebase.py) and the viewer control (processing/replay/viewer.py).
 
 Everything is logged in bulk with ``rr.send_columns``; the acceleration is streamed block by
 block and sent in batches of ``batch_s`` seconds, so memory does not grow with the length of
@@ -30,31 +30,22 @@ samples.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import os
-import shutil
-import signal
-import subprocess
-import sys
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from gps.route import haversine_m  # noqa: F401  (re-exported: the one great-circle distance)
-from logger import LoggerError
 from logger.reader import BlockRecord, Recording
 
-from . import ProcessingError  # noqa: F401
-from .speed import latest_per_epoch
-from .replay_filters import FirDecimator, WindowRms, anti_alias_taps, decimation_factor, psd_db  # noqa: F401
-from .replay_time import (TIMELINE_DISTANCE, TIMELINE_SAMPLE, TIMELINE_UTC, RouteClock,  # noqa: F401
+from processing import ProcessingError  # noqa: F401
+from processing.speed import latest_per_epoch
+from processing.replay.filters import FirDecimator, WindowRms, anti_alias_taps, decimation_factor, psd_db  # noqa: F401
+from processing.replay.timebase import (TIMELINE_DISTANCE, TIMELINE_SAMPLE, TIMELINE_UTC, RouteClock,  # noqa: F401
                           clock_offset_ns, cumulative_distance_m, route_clock)
-from .replay_time import indexes as _indexes
-from .replay_viewer import ReplayError, default_rrd_path, has_display, rerun_executable, viewer_binary  # noqa: F401
-from .replay_viewer import interrupt as _interrupt
-from .replay_viewer import stop as _stop
+from processing.replay.timebase import indexes as _indexes
+from processing.replay.viewer import ReplayError, default_rrd_path, has_display, rerun_executable, viewer_binary  # noqa: F401
 
 log = logging.getLogger(__name__)
 
@@ -238,7 +229,7 @@ def replay(recording: Recording, stream, cfg: ReplayConfig = ReplayConfig(), pro
     ``progress(done_blocks, total_blocks)`` is called now and then during the main pass."""
     import rerun as rr
 
-    from .analysis import AnalysisConfig, analyse
+    from processing.analysis.session import AnalysisConfig, analyse
 
     summary = ReplaySummary()
     channels = recording.channels
@@ -396,29 +387,39 @@ def _log_about(rr, stream, recording: Recording, channel: str, rate: float, anal
     rr.log("/about", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True, recording=stream)
 
 
-# --- CLI ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What ``carbody replay`` was asked (processing/cli/replay.py adapts the command line)."""
 
-def register(sub) -> None:
-    p = sub.add_parser("replay", help="replay a recording in Rerun (map, speed, acceleration, sequences, spectrogram)",
-                       description="Replay a part or session in Rerun on GPS-time and distance timelines. "
-                                   "Without an option: --spawn when a display is available, else --save.")
-    p.add_argument("path", metavar="SESSION", help="a session folder or one part-NNNN.mcap")
-    out = p.add_mutually_exclusive_group()
-    out.add_argument("--save", metavar="FILE.rrd", help="write a Rerun file (default without a display: SESSION.rrd beside the session)")
-    p.add_argument("--force", action="store_true", help="replace an existing FILE.rrd")
-    out.add_argument("--spawn", action="store_true", help="start the Rerun viewer and stream into it")
-    out.add_argument("--serve", action="store_true", help="serve the web viewer on localhost only (until Ctrl-C)")
-    p.add_argument("--channel", default="", help="channel to analyse for sequences and spectrogram (default: the first)")
-    p.add_argument("--full-rate-limit", type=float, default=ReplayConfig.full_rate_limit_hz, metavar="HZ",
-                   help="acceleration above this rate is decimated with an anti-alias FIR (default 2000)")
-    p.add_argument("--web-port", "--port", dest="port", type=int, default=9090,
-                   help="with --serve: web viewer (HTTP) port (default 9090; --port is the old spelling)")
-    p.add_argument("--grpc-port", type=int, default=9876, help="with --serve: the viewer's gRPC port (default 9876)")
-    p.set_defaults(func=cmd_replay)
+    path: str
+    save: str | None = None
+    force: bool = False
+    spawn: bool = False
+    serve: bool = False
+    channel: str = ""
+    full_rate_limit: float | None = None  # None: ReplayConfig's default
+    port: int = 9090
+    grpc_port: int = 9876
 
 
-def cmd_replay(args) -> int:
+def run_replay(args: ReplayOptions) -> int:
+    """Replay ``args.path`` into a file, a spawned viewer or a served web viewer; the exit status."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
     import rerun as rr
+
+    from logger import LoggerError
+    from processing.replay.viewer import interrupt as _interrupt
+    from processing.replay.viewer import stop as _stop
+
+    if args.full_rate_limit is None:
+        args = dataclasses.replace(args, full_rate_limit=ReplayConfig.full_rate_limit_hz)
 
     for name, port in (("--web-port", args.port), ("--grpc-port", args.grpc_port)):
         if not 0 < port < 65536:
@@ -449,7 +450,7 @@ def cmd_replay(args) -> int:
         except (RuntimeError, OSError) as exc:
             raise ReplayError(f"cannot start the Rerun viewer: {str(exc).splitlines()[0]}") from None
     else:
-        from .output import output_file, temporary_beside
+        from processing.output import output_file, temporary_beside
 
         if mode == "save" and target.suffix.lower() != ".rrd":
             raise ReplayError(f"{target}: a Rerun file is named *.rrd")
@@ -457,7 +458,7 @@ def cmd_replay(args) -> int:
             target = output_file(target, force=args.force, what="the replay file")
         partial = temporary_beside(target)  # renamed onto the target once complete
         rr.save(partial, default_blueprint=bp, recording=stream)
-    from .batch import Progress
+    from processing.analysis.batch import Progress
 
     try:
         with Progress(f"replaying {Path(args.path).name}", 1) as bar:
@@ -493,17 +494,3 @@ def cmd_replay(args) -> int:
             if tmpdir is not None:
                 shutil.rmtree(tmpdir, ignore_errors=True)
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m processing.replay SESSION ...``: the same as ``carbody replay SESSION ...``."""
-    from .cli import main as carbody
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] != "replay":
-        argv.insert(0, "replay")
-    return carbody(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -173,7 +173,7 @@ class LongSegments:
     def __init__(self, fs: float, segment_s: float, fmax_hz: float):
         from scipy import signal
 
-        from .spectra import _hann
+        from processing.analysis.spectra import _hann
 
         self.fs_in = float(fs)
         self.q = max(1, int(self.fs_in // (4.0 * fmax_hz)))

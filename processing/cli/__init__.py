@@ -24,7 +24,7 @@ from typing import NoReturn
 from gps import GpsError
 from logger import LoggerError
 
-from . import ProcessingError
+from processing import ProcessingError, version
 
 log = logging.getLogger(__name__)
 
@@ -42,29 +42,19 @@ class CarbodyArgumentParser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
-def version() -> str:
-    from importlib.metadata import PackageNotFoundError
-    from importlib.metadata import version as dist_version
-
-    try:
-        return dist_version("carbody")
-    except PackageNotFoundError:  # running from a source tree that was never installed
-        return "unknown"
-
-
 def model_waveform_factory(cfg):
     """The simulated train's waveform: the vehicle model's time-domain simulation, unless the
     configuration asks for the simple two-resonance shaping (None: logger's default)."""
     if cfg.simulation.waveform != "model":
         return None
-    from .model.simulate import waveform_from_config
+    from processing.model.simulate import waveform_from_config
 
     return waveform_from_config(cfg)
 
 
 def live_view_factory(options, cfg):
-    """`record --live*`: the Rerun live view (processing.live_view, imported only when asked)."""
-    from .live_view import LiveView
+    """`record --live*`: the Rerun live view (processing.replay.live_view, imported only when asked)."""
+    from processing.replay.live_view import LiveView
 
     return LiveView.create(options, cfg)
 
@@ -79,8 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     from logger import check as check_cli
     from logger import daq_cli, import_cli, info_cli
 
-    from . import analyse_cli, campaign, demo, export, lab_cli, replay
-    from .model import cli as model_cli
+    from processing.cli import analyse as analyse_cli
+    from processing.cli import campaign, demo, export, replay
+    from processing.cli import lab as lab_cli
+    from processing.cli import model as model_cli
 
     logger_cli.register(sub, waveform_factory=model_waveform_factory, live_view_factory=live_view_factory)
     info_cli.register(sub)
@@ -92,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     model_cli.register(sub)
     replay.register(sub)
     export.register(sub)
-    demo.register(sub, waveform_factory=model_waveform_factory)
+    demo.register(sub, main, waveform_factory=model_waveform_factory)
     lab_cli.register(sub)
     campaign.register(sub)
     return parser
@@ -144,33 +136,50 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.splitlines())
 
 
+def split_debug(argv: list[str]) -> tuple[list[str], bool]:
+    """``--debug`` is the program's own option, accepted anywhere on the line (before or after
+    the command, docs/cli.md); it is taken out before argparse sees the command's options.
+    After a lone ``--`` every word is an argument, never an option."""
+    end = argv.index("--") if "--" in argv else len(argv)
+    rest = [a for a in argv[:end] if a != "--debug"] + argv[end:]
+    return rest, len(rest) != len(argv)
+
+
+def _traceback(exc: BaseException) -> None:
+    import traceback
+
+    traceback.print_exception(type(exc), exc, exc.__traceback__, file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    debug = "--debug" in argv
+    argv, debug = split_debug(sys.argv[1:] if argv is None else list(argv))
     _safe_output()
     _setup_logging(debug)
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
+        args.debug = debug
         return int(args.func(args) or 0)
     except SystemExit as exc:  # --help, --version
         return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_BAD_INPUT
     except BrokenPipeError:  # `carbody analyse ... | head`: the reader went away
         return EXIT_OK
     except ModuleNotFoundError as exc:  # an optional part of carbody (an extra) not installed
-        from .extras import missing_extra_message
+        from processing.extras import missing_extra_message
 
         msg = missing_extra_message(exc)
         if debug:
-            raise
+            _traceback(exc)
         if msg is None:  # not an optional part: a broken installation, an internal error
             print(f"carbody: internal error: {type(exc).__name__}: {_one_line(exc)} (run with --debug for details)", file=sys.stderr)
             return EXIT_INTERNAL
         print(f"carbody: error: {msg}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (GpsError, LoggerError, ProcessingError, OSError) as exc:
-        if debug:
-            raise
+        # Bad input stays bad input with --debug: the same line and exit 2; --debug adds where it
+        # was raised (a usage error has no interesting stack).
+        if debug and not isinstance(exc, UsageError):
+            _traceback(exc)
         print(f"carbody: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
@@ -178,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except Exception as exc:  # never a traceback in the field
         if debug:
-            raise
+            _traceback(exc)
         print(f"carbody: internal error: {type(exc).__name__}: {_one_line(exc)} (run with --debug for details)", file=sys.stderr)
         return EXIT_INTERNAL
 

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from .replay_viewer import ReplayError
+from processing.replay.viewer import ReplayError
 
 
 def decimation_factor(rate_hz: float, limit_hz: float) -> int:

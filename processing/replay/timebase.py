@@ -79,7 +79,7 @@ def indexes(rr, clock: RouteClock, utc_ns, sample_index=None) -> list:
 
 def clock_offset_ns(recording: Recording) -> int | None:
     """The host − UTC offset: the analysis's own mapping (processing/speed.py, recording_speed)."""
-    from .speed import recording_speed
+    from processing.speed import recording_speed
 
     _, mapping = recording_speed(recording)
     return mapping.offset_ns if mapping else None

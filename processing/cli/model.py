@@ -10,7 +10,7 @@ the simulator and the report use), ``--carbody``, ``--suspension``, ``--track``,
 the model's only matplotlib user).
 
 Handlers return an exit code and raise :class:`processing.AnalysisError` for bad input.
-``main(argv)`` runs the sub-commands stand-alone: ``python -m processing.model.cli eigen``.
+``main(argv)`` runs the sub-commands stand-alone: ``python -m processing.cli.model eigen``.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from processing.model.bars import BAR_MODELS, BOGIE_MODELS, bar_param_help, buil
 from processing.model.matrices import CARBODY_MODELS, SUSPENSION_MODELS, TRACK_MODELS, VehicleModel
 from processing.model.params import builtin_param_sets, load_params, parse_overrides
 from processing.model.response import acceleration_psd, frf, modes, rms_vs_speed
-from processing.track import TRACK_SPECTRA
+from processing.model.track import TRACK_SPECTRA
 
-from .plot import plot_series
+from processing.model.plot import plot_series
 
 __all__ = ["register", "main", "parse_speeds_kmh", "parse_point", "parse_band", "model_from_args", "DEFAULT_PARAMS"]
 
@@ -145,10 +145,12 @@ def add_model_commands(parser: argparse.ArgumentParser) -> None:
     from processing.model import bars_study  # the design helper lives in its own module
 
     bars_study.add_parser(sub, _add_common)
-    from processing import lab_model  # the lab bench's force-input accelerance (carbody model accelerance)
+    from processing.lab import model as lab_model  # the lab bench's force-input accelerance (carbody model accelerance)
 
     lab_model.add_parser(sub)
-    __import__("processing.model.fit", fromlist=["register"]).register(sub)  # `model fit` (processing/model/fit.py)
+    from processing.cli import model_fit  # `model fit` (processing/model/fit.py)
+
+    model_fit.register(sub)
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -317,7 +319,7 @@ def _cmd_rms(args) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry: ``python -m processing.model.cli eigen --json``."""
+    """Stand-alone entry: ``python -m processing.cli.model eigen --json``."""
     parser = argparse.ArgumentParser(prog="carbody model", description="vertical vehicle model")
     add_model_commands(parser)
     args = parser.parse_args(argv)

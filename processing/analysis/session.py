@@ -29,10 +29,10 @@ from logger import format as fmt
 from logger.config import ChannelConfig
 from logger.reader import Recording
 
-from . import AnalysisError
-from .comfort import ComfortZone, band_rms, n_mvz, running_rms, sequence_spectrum, sperling_wz, wb_weighted
-from .spectra import amplitude_spectrum, chain_power_gain, find_peak, welch_csd_matrix, welch_psd
-from .speed import recording_speed
+from processing import AnalysisError
+from processing.analysis.comfort import ComfortZone, band_rms, n_mvz, running_rms, sequence_spectrum, sperling_wz, wb_weighted
+from processing.analysis.spectra import amplitude_spectrum, chain_power_gain, find_peak, welch_csd_matrix, welch_psd
+from processing.speed import recording_speed
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +88,7 @@ class AnalysisConfig:
     # simulated train real bin peaks stand 10–40 dB, the filtered-out bending at 150–160 km/h 7.8.
     min_prominence_db: float = 10.0
     # Segment length of the session modal identification's long Hann segments over contiguous
-    # runs of clean sequences (processing.modal.LongSegments): long enough to resolve the
+    # runs of clean sequences (processing.analysis.modal.LongSegments): long enough to resolve the
     # lightest damped mode (ζ 0.01 at 1.75 Hz: half-power width 0.035 Hz = 6 bins of 1/160 s).
     # Runs shorter than this use their sequences' PSDs. 0: the sequences' PSDs only.
     modal_segment_s: float = 160.0
@@ -480,7 +480,7 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
     sequences: list[Sequence] = []
     long_acc = None
     if cfg.modal_segment_s > 0:
-        from .modal import LongSegments, fit_range
+        from processing.analysis.modal import LongSegments, fit_range
 
         top = max(fit_range(cfg.bounce_band_hz)[1], fit_range(cfg.bending_band_hz)[1]) + 1.0
         long_acc = LongSegments(rate, cfg.modal_segment_s, min(top, rate / 2))
@@ -575,7 +575,7 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
     t0 = sequences[0].start_time_ns
     zones = comfort_zones(sequences, cfg, t0, mapping.offset_ns if mapping else 0)
     session = {k: recording.session.get(k, "") for k in ("session_id", "label", "route", "vehicle", "operator")}
-    from .model.bars_report import session_bars  # the car's anti-bending bars (issue 15)
+    from processing.model.bars_report import session_bars  # the car's anti-bending bars (issue 15)
 
     session["anti_bending_bars"] = session_bars(recording.session)
     quality = data_quality(recording, channel, sequences, track, cfg)
@@ -702,12 +702,12 @@ def _segments_per_psd(n_seq: int, nperseg: int) -> int:
 def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ...], *, long_group=None,
                   covered: set | frozenset = frozenset(), segments_per_psd: int | None = None):
     """Identify the modes in the configured bands from the clean sequences together
-    (:func:`processing.modal.identify`): on ``long_group`` (the long-segment periodograms of
-    the runs of contiguous clean sequences, :class:`processing.modal.LongSegments`) plus the PSDs
+    (:func:`processing.analysis.modal.identify`): on ``long_group`` (the long-segment periodograms of
+    the runs of contiguous clean sequences, :class:`processing.analysis.modal.LongSegments`) plus the PSDs
     of the clean sequences no run ``covered`` (sequence indices), or on the sequences' PSDs alone;
     also usable on the sequences of several sessions pooled (a campaign) when their PSD grids are
     equal. Returns (modes, modal_info)."""
-    from . import modal
+    from processing.analysis import modal
 
     used = [s for s in sequences if s.psd is not None and modal_clean(s, cfg)]
     stack = np.array([s.psd for s in used]) if used and freqs is not None else None
@@ -746,7 +746,7 @@ def _mode_by_name(modes, name):
 
 def _track_into(obj, f, psd, modes, cfg: AnalysisConfig) -> dict:
     """Track every named mode in one spectrum and fill ``<mode>_*`` of a Sequence or SpeedBin."""
-    from . import modal
+    from processing.analysis import modal
 
     tracks = {}
     for name in MODE_NAMES:
@@ -790,7 +790,7 @@ BIN_DAMPING_MIN_SEQUENCES = 15
 def _bin_damping(b: "SpeedBin", freqs, modes, cfg: AnalysisConfig, n_seq: int, units=None) -> None:
     """ζ of the modes identified in a bin from its mean PSD (the session's model, started at the
     session's values) with a Gauss–Newton 90 % interval, where the bin has enough sequences."""
-    from . import modal
+    from processing.analysis import modal
 
     names = [n for n in MODE_NAMES if getattr(b, f"{n}_identified")]
     if n_seq < BIN_DAMPING_MIN_SEQUENCES or not names or b.psd is None:
@@ -829,7 +829,7 @@ def naming_channels(recording: Recording, channel: str, sequences, modes, info: 
     """With a vertical channel near mid-carbody and one towards an end, name the modes from the
     cross-spectrum at each mode (bounce in phase, bending in antiphase; polarity applied) and
     give the singular values of the pooled spectral matrix; otherwise the bands name them."""
-    from . import modal
+    from processing.analysis import modal
 
     chains = {c: channel_chain(recording, c) for c in recording.channels}
     vertical = [c for c in recording.channels if chains[c].get("axis", "z") == "z" and _position(chains[c]) is not None
@@ -898,7 +898,7 @@ def analysis_tables(a: "Analysis") -> dict[str, dict[str, list]]:
     def keys_of(cls, extra=()) -> list[str]:
         return [*extra, *(f.name for f in dataclasses.fields(cls) if f.name != "psd")]
 
-    from .modal import Mode
+    from processing.analysis.modal import Mode
 
     mode_keys = list(Mode("", (0.0, 1.0), None, None, None, None, False, None, "", (), "", 0).to_json())
     zone_keys = list(ComfortZone(0, 0, "", 0, None, 0.0, 0.0, False).to_json())

@@ -1,6 +1,6 @@
 """Ride comfort of vertical carbody acceleration (EN 12299:2009 vertical parts, Sperling).
 
-Formulas from EN 12299:2009 (mean and continuous comfort) and Sperling's ride index; the weightings themselves are :mod:`processing.weighting`
+Formulas from EN 12299:2009 (mean and continuous comfort) and Sperling's ride index; the weightings themselves are :mod:`processing.analysis.weighting`
 (shared with the vehicle model):
 
 - a_ZP: r.m.s. of Wb-weighted vertical floor acceleration over 5 s.
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
-from .weighting import sperling_wz_from_psd, weighting_gain
+from processing.analysis.weighting import sperling_wz_from_psd, weighting_gain
 
 #: EN 12299 window of a_ZP and C_Cz (s), and the mean-comfort zone (s), 60 windows.
 WINDOW_S = 5.0

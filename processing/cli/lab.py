@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 
-from . import AnalysisError
+from processing import AnalysisError
 
 
 def register(sub) -> None:
@@ -98,11 +98,11 @@ def cmd_lab_run(args) -> int:
 
 
 def cmd_lab_analyse(args) -> int:
-    from .lab import _finite, analyse_lab, format_table, write_tables
+    from processing.lab.analysis import _finite, analyse_lab, format_table, write_tables
 
     folder = None
     if args.out:
-        from .output import OutputFolder
+        from processing.output import OutputFolder
 
         folder = OutputFolder(args.out, "lab analyse", force=args.force)  # refused before any work
     r = analyse_lab(args.session)
@@ -118,7 +118,7 @@ def cmd_lab_analyse(args) -> int:
 
 
 def cmd_lab_compare(args) -> int:
-    from .lab import _finite, analyse_lab, compare
+    from processing.lab.analysis import _finite, analyse_lab, compare
 
     a, b = analyse_lab(args.a), analyse_lab(args.b)
     if not (a.response.peak_frequency_hz > 0 and a.response.peak_accelerance > 0):

@@ -2,7 +2,7 @@
 "Campaigns").
 
 The sessions under the given paths are found (a session is a folder of ``part-NNNN.mcap``),
-each is analysed once by :func:`processing.analysis.analyse` as a task on Dask distributed (a
+each is analysed once by :func:`processing.analysis.session.analyse` as a task on Dask distributed (a
 ``LocalCluster`` on the machine's cores, or an existing cluster at ``--scheduler``), and the
 results are written as one Parquet dataset per table, hive-partitioned by ``session_id``:
 
@@ -50,8 +50,8 @@ import numpy as np
 from logger import LoggerError
 from logger import format as fmt
 
-from . import ProcessingError
-from .analysis import AnalysisConfig
+from processing import ProcessingError
+from processing.analysis.session import AnalysisConfig
 
 log = logging.getLogger(__name__)
 
@@ -141,7 +141,7 @@ def content_hash(session: Path, known: dict | None = None) -> str:
 
 
 def carbody_version() -> str:
-    from .cli import version
+    from processing import version
 
     return version()
 
@@ -212,8 +212,8 @@ def analyse_session(path: str, cfg: AnalysisConfig, options: CampaignOptions = C
     Returns ``{"error": reason}`` for a session that cannot be analysed."""
     from logger.reader import Recording
 
-    from . import analysis as analysis_mod
-    from .analysis import analyse
+    from processing.analysis import session as analysis_mod
+    from processing.analysis.session import analyse
 
     try:
         rec = Recording(path)
@@ -300,7 +300,7 @@ def run_tasks(tasks: list[tuple[str, str]], cfg: AnalysisConfig, options: Campai
         return {}, {"kind": "none", "workers": 0}
     from dask.distributed import as_completed
 
-    from .batch import Progress
+    from processing.analysis.batch import Progress
 
     client, cluster = _client(options, len(tasks))
     info = {"kind": "scheduler" if options.scheduler else "local", "address": options.scheduler or "LocalCluster",
@@ -390,7 +390,7 @@ def write_dataset(rows: list[dict], folder: Path) -> int:
 def _write_table(rows: list[dict], path: Path) -> int:
     import pyarrow.parquet as pq
 
-    from .output import temporary_beside
+    from processing.output import temporary_beside
 
     tmp = temporary_beside(path)
     pq.write_table(_table(rows) if rows else _table([{"session_id": None}]).slice(0, 0), tmp)
@@ -485,10 +485,10 @@ def mode_drift(modes: list[dict]) -> tuple[list[dict], dict]:
 
 def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
     """Modal identification over the campaign: the session modal identification
-    (:func:`processing.modal.identify`: maximum-likelihood fit, window modelled, 90 % intervals
+    (:func:`processing.analysis.modal.identify`: maximum-likelihood fit, window modelled, 90 % intervals
     from the Fisher information) run on the 20-s PSDs of the sequences every session's own
     identification used, pooled in date order (not on the sessions' long segments).
-    Without processing.modal (an older analysis): the pooled mean PSD's peak in each band (no
+    Without processing.analysis.modal (an older analysis): the pooled mean PSD's peak in each band (no
     interval). Empty when the sessions' frequency grids differ."""
     usable = [r for r in results if r.get("frequencies_hz")]
     if not usable:
@@ -499,7 +499,7 @@ def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
     bands = [("bounce", cfg.bounce_band_hz, cfg.bounce_fit_hz), ("bending", cfg.bending_band_hz, cfg.bending_fit_hz)]
     stacks = [r["modal_psds"] for r in usable if r.get("modal_psds") is not None and len(r["modal_psds"])]
     try:
-        from . import modal
+        from processing.analysis import modal
     except ImportError:
         modal = None
     if modal is not None and stacks:
@@ -508,7 +508,7 @@ def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
         modes, _, _ = modal.identify(f, stack, [b for _, b, _ in bands], [n for n, _, _ in bands], cfg.df_hz,
                                      min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels)
         return _finite([{**m.to_json(), "sessions": len(stacks)} for m in modes])
-    from .spectra import find_peak
+    from processing.analysis.spectra import find_peak
 
     summed = [r for r in usable if r.get("clean_psd_sum")]
     n = sum(r["session"]["clean_sequences"] for r in summed)
@@ -536,7 +536,7 @@ def _load_json(path: Path) -> dict:
 
 
 def _save_psds(psds, path: Path) -> None:
-    from .output import temporary_beside
+    from processing.output import temporary_beside
 
     if psds is None:
         return
@@ -554,7 +554,7 @@ def _load_psds(path: Path):
 
 
 def _dump_json(doc: dict, path: Path) -> None:
-    from .output import atomic_write
+    from processing.output import atomic_write
 
     with atomic_write(path, "w", encoding="utf-8") as f:
         json.dump(_finite(doc), f, indent=1, ensure_ascii=False, allow_nan=False)
@@ -564,7 +564,7 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
                  options: CampaignOptions | None = None) -> dict:
     """Find, analyse (or take from the cache) and tabulate every session; returns the summary
     (also written to ``out/campaign.json``). Raises CampaignError before any work on bad input."""
-    from .output import OutputFolder
+    from processing.output import OutputFolder
 
     cfg = cfg if cfg is not None else AnalysisConfig()
     options = options if options is not None else CampaignOptions()
@@ -695,7 +695,7 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
         "warnings": warnings,
         "tables": {t: {"path": t if t in TABLES else f"{t}.parquet", "rows": n, "partitioned_by": "session_id" if t in TABLES else None}
                    for t, n in counts.items()},
-        "modes_source": ("session modes (processing.analysis: Analysis.modes)" if _has_modes()
+        "modes_source": ("session modes (processing.analysis.session: Analysis.modes)" if _has_modes()
                          else "none: this carbody's analysis identifies no session modes (the modes table is empty)"),
         "pooled_modes": pooled,
         "pooled_key": pooled_key,
@@ -708,49 +708,9 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
 
 
 def _has_modes() -> bool:
-    from .analysis import Analysis
+    from processing.analysis.session import Analysis
 
     return "modes" in {f.name for f in dataclasses.fields(Analysis)}
-
-
-# ------------------------------------------------------------------------------ the command
-
-def register(sub) -> None:
-    from .analyse_cli import add_analysis_options
-
-    p = sub.add_parser("campaign", help="many sessions analysed as one: Parquet datasets, comparisons (Dask)",
-                       description="Find every session under the paths, analyse each once (cached by content, "
-                                   "configuration and version) on Dask, and write one Parquet dataset per table "
-                                   "partitioned by session_id, comparisons and DIR/campaign.json.")
-    p.add_argument("paths", nargs="+", metavar="SESSION_OR_FOLDER", help="session folders or folders holding sessions")
-    p.add_argument("--out", required=True, metavar="DIR", help="campaign folder (created, or reused when it is one)")
-    p.add_argument("--scheduler", default="", metavar="ADDRESS", help="tcp://HOST:PORT of an existing Dask scheduler "
-                   "(workers must read the session paths); default: a local cluster on this machine's cores")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON (docs/analysis.md, Campaigns)")
-    add_analysis_options(p)  # its --jobs: the local cluster's workers
-    p.set_defaults(func=cmd_campaign)
-
-
-def cmd_campaign(args) -> int:
-    import sys
-
-    from .analyse_cli import analysis_config
-
-    cfg = analysis_config(args)
-    options = CampaignOptions(jobs=args.jobs or 0, scheduler=args.scheduler, progress=not args.json)
-    summary = run_campaign(args.paths, args.out, cfg, options)
-    if args.json:
-        print(json.dumps(_finite(summary), indent=1, ensure_ascii=False, allow_nan=False))
-    else:
-        print(f"campaign {summary['folder']}: {len(summary['sessions'])} sessions "
-              f"({len(summary['analysed'])} analysed, {len(summary['cached'])} cached, {len(summary['failed'])} failed)")
-        for s in summary["sessions"]:
-            km = "" if s["km_start"] is None else f", km {s['km_start']:.1f} → {s['km_end']:.1f}"
-            print(f"  {s['session_id']}  {s['start_utc']}  {s['direction']}{km}  {s['sequences']} sequences  {s['status']}")
-        for f in summary["failed"]:
-            print(f"  failed: {f['path']}: {f['reason']}")
-    print(f"written to {summary['folder']}: {', '.join(summary['tables'])}, {SUMMARY}", file=sys.stderr if args.json else sys.stdout)
-    return 1 if summary["failed"] else 0
 
 
 # ------------------------------------------------------------------------------ the campaign report
@@ -829,17 +789,3 @@ def campaign_report_html(folder: str | Path) -> str:
              "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%;text-align:right}th{background:#eee}")
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>carbody campaign {html.escape(d.name)}</title>"
             f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
-
-
-def cmd_report_campaign(args) -> int:
-    """``carbody report --campaign DIR --out OUT``: the campaign page into a report folder."""
-    from .output import OutputFolder, atomic_write
-
-    page = campaign_report_html(args.campaign)  # refused here if DIR is no campaign
-    folder = OutputFolder(args.out, "report", force=args.force)
-    folder.path.mkdir(parents=True, exist_ok=True)
-    with atomic_write(folder.path / "report.html", "w", encoding="utf-8") as f:
-        f.write(page)
-    folder.finish()
-    print(f"campaign report written to {folder.path / 'report.html'}")
-    return 0
