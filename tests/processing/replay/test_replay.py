@@ -193,7 +193,7 @@ def test_decimated_above_the_limit_with_the_fir_at_the_centre_samples(tmp_path, 
 
 
 def test_bad_input_one_line_and_exit_2(tmp_path, env):
-    r = subprocess.run([sys.executable, "-m", "processing.replay.session", str(tmp_path / "nothing"), "--save", str(tmp_path / "x.rrd")],
+    r = subprocess.run([sys.executable, "-m", "processing.cli", "replay", str(tmp_path / "nothing"), "--save", str(tmp_path / "x.rrd")],
                        capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 2
     assert r.stderr.startswith("carbody: error:") and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
@@ -206,7 +206,7 @@ def test_without_display_saves_beside_the_session(session, env, tmp_path):
     folder = tmp_path / "run"
     folder.mkdir()
     (folder / "part-0000.mcap").write_bytes((src / "part-0000.mcap").read_bytes())
-    r = subprocess.run([sys.executable, "-m", "processing.replay.session", str(folder)], capture_output=True, text=True, env=env, timeout=120)
+    r = subprocess.run([sys.executable, "-m", "processing.cli", "replay", str(folder)], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "run.rrd").stat().st_size > 0
     assert sorted(p.name for p in folder.iterdir()) == ["part-0000.mcap"]  # the session is not written to
@@ -263,7 +263,7 @@ def test_serve_listens_on_localhost_only_and_cleans_up(session, env, tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     env = dict(env, TMPDIR=str(tmp))
-    p = subprocess.Popen([sys.executable, "-m", "processing.replay.session", str(session[0]), "--serve", "--port", str(web),
+    p = subprocess.Popen([sys.executable, "-m", "processing.cli", "replay", str(session[0]), "--serve", "--port", str(web),
                           "--grpc-port", str(grpc)], env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     try:
         status, deadline = None, time.monotonic() + 30
@@ -285,7 +285,7 @@ def test_serve_listens_on_localhost_only_and_cleans_up(session, env, tmp_path):
 
 def test_spawn_without_a_display_is_a_clear_error(session, env):
     env = {k: v for k, v in env.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    r = subprocess.run([sys.executable, "-m", "processing.replay.session", str(session[0]), "--spawn"], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "processing.cli", "replay", str(session[0]), "--spawn"], capture_output=True, text=True,
                        env=env, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "needs a display" in r.stderr
