@@ -155,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     argv, debug = split_debug(sys.argv[1:] if argv is None else list(argv))
     _safe_output()
     _setup_logging(debug)
+    if argv[:1] == ["--version"]:  # answered before any command module is imported
+        print(f"carbody {version()}")
+        return EXIT_OK
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
