@@ -11,24 +11,31 @@ Model
   ``n_bending`` free-free bending modes (β_n L = 4.7300, 7.8532, 10.9956, 14.1372, 17.2788),
   each normalised so that ∫φ² dx = L (mass matrix m·I).
 - Rubber supports: vertical springs ``support_k_n_per_m`` at ``support_x`` (fractions of L).
-- Anti-bending bars, the thesis's "non-inertia" bar model (section 6.2): a longitudinal spring k_e
-  at a distance e from the neutral axis between two attachment sections; its elongation is
-  e·(w'(x₂) − w'(x₁)), so it adds k_e e² g gᵀ to the stiffness with g = ψ'(x₂) − ψ'(x₁).
-  ``bars_rot_stiffness_nm_per_rad`` is k_e e².
-- Damping: modal, per mode of the beam on its supports (with or without bars): ``support_zeta``
-  for the two rubber (rigid-body) modes, ``bending_zeta`` / ``bars_bending_zeta`` for the bending
-  modes.
+- Anti-bending bars: the thesis's non-inertia bar (section 6.2), :class:`logger.lab.bars.BarLine`
+  — the one bar model the full-size carbody model also uses: a steel bar E·A/l in series with its
+  two end fastenings (k_x = K·k each), its axis ``bars_h_m`` from the neutral axis, between the
+  sections ``bars_x``; it adds n·k_e·h²·g gᵀ to the stiffness (g = ψ'(x₂) − ψ'(x₁)).
+- Damping: hysteretic, by element, turned into modal damping of the beam on its supports (with or
+  without bars) by the modal strain energy method (:func:`logger.lab.bars.strain_energy_damping`):
+  the beam's own loss factor ``beam_eta`` on its bending stiffness, the rubber's
+  ``support_eta`` on the supports, the bar line's loss factor (its steel and its fastenings,
+  ``bars_eta_joint``) on the bars' stiffness. So the with-bars damping is not a parameter: it
+  follows from how much of each mode's strain energy the bars carry and what they dissipate.
 - Shaker (drive end, x = 0): coil force Bl·i, amplifier in voltage mode with gain G, coil
   resistance R: i = (G·V − Bl·ẋ)/R, so the shaker adds a back-EMF damper Bl²/R; its armature
   (mass, suspension) moves with the drive point. The force cell between armature and beam
   measures the force into the beam, so the measured accelerance a/F is the beam's own (the
   shaker shapes the force, e.g. the force drop at resonance, not the accelerance).
 
-Every number in :data:`THESIS_BENCH` is **inferred**: the thesis publishes the bench's
-results (8.8 Hz and 2.119 m/(N·s²) without bars, 13.2 Hz and 1.25 m/(N·s²) with bars, section
-8.3.2), not its dimensions. The beam thickness, the bars' stiffness and the two bending damping
-ratios are fitted (:func:`fit_bench`) so that the bench reproduces those four numbers; the rest
-(length = 1/10 of a 26.4 m carbody, width, supports, shaker) are plausible choices.
+Provenance (:data:`THESIS_BENCH`): the thesis publishes the bench's results (8.8 Hz and
+2.119 m/(N·s²) without bars, 13.2 Hz and 1.25 m/(N·s²) with bars, section 8.3.2), not its
+dimensions. Only the **no-bars** bench is calibrated (:func:`calibrate_no_bars`): the beam
+thickness to 8.8 Hz and the beam's loss factor to 2.119 m/(N·s²). The bars are sized as a 1:10
+model of the thesis's full-size bar design (:func:`scale_model_bars`: the same span and depth as
+fractions of the length, the same stiffness number n·k·h²·L/(E·I) of the bar against the
+beam); their fastenings' K and loss factor are guesses. The with-bars frequency, peak and damping
+are then **predictions**, compared with the thesis's 13.2 Hz / 1.25 / −41 % in docs/lab.md. The
+rest (length = 1/10 of the inferred 26.4 m carbody, width, supports, shaker) are plausible choices.
 """
 
 from __future__ import annotations
@@ -39,28 +46,64 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: β_n·L of the free-free beam's bending modes (roots of cos βL · cosh βL = 1).
-FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.99560784, 14.13716549, 17.27875966)
+from .bars import BarLine, strain_energy_damping
+
+#: β_n·L of the free-free beam's bending modes (roots of cos βL · cosh βL = 1); beyond the fifth the
+#: asymptote (2n + 1)π/2 is exact to better than 1e-8.
+FREE_FREE_BETA_L = (4.730040745, 7.853204624, 10.99560784, 14.13716549, 17.27875966) + tuple(
+    (2 * n + 1) * math.pi / 2 for n in range(6, 21))
+
+#: The thesis's full-size design the bench's bars are scaled from (processing/model/params/
+#: reference.toml and bars_reference.toml): carbody length (inferred), bending stiffness E_cI_c
+#: (Table 3.1, 8 Hz), bar length 5.28 m (section 6.3), depth 1.2 m (section 7.6), bar diameter
+#: 0.17 m (inferred from the thesis's 14.05 Hz), steel, two bars.
+FULL_SIZE_DESIGN = {"L": 26.4, "EI": 3.158e9, "l": 5.28, "h": 1.2, "d": 0.17, "E": 2.1e11, "n": 2}
+
+
+def scale_model_bars(length_m: float, beam_ei: float, scale_E: float = 2.1e11) -> tuple[float, float, float]:
+    """Bars for a scale model of the full-size design: span and depth at the same fractions of the
+    length, diameter so that the stiffness number Π = n·(E·A/l)·h²·L/(E_cI_c) is the full-size
+    one (the bars stiffen the scale beam as the real bars stiffen the real carbody). Returns
+    (span l, depth h, diameter d), m."""
+    fs = FULL_SIZE_DESIGN
+    k_full = fs["E"] * math.pi * fs["d"] ** 2 / 4 / fs["l"]
+    pi_full = fs["n"] * k_full * fs["h"] ** 2 * fs["L"] / fs["EI"]
+    s = length_m / fs["L"]
+    l_b, h_b = fs["l"] * s, fs["h"] * s
+    k = pi_full * beam_ei / (fs["n"] * h_b**2 * length_m)
+    area = k * l_b / scale_E
+    return l_b, h_b, math.sqrt(4 * area / math.pi)
+
+
+_L, _W, _T = 2.64, 0.20, 0.0117165196  # _T: calibrated (no bars), see calibrate_no_bars
+_EI = 70e9 * _W * _T**3 / 12
+_SPAN, _DEPTH, _DIAMETER = scale_model_bars(_L, _EI)
 
 
 @dataclass(frozen=True)
 class BenchParams:
-    """The bench. Provenance: every value is inferred (see the module docstring); the four
-    fitted ones are marked ``fitted`` and reproduced by :func:`fit_bench`."""
+    """The bench. Provenance: see the module docstring; the two ``calibrated`` values are
+    reproduced by :func:`calibrate_no_bars` (no-bars bench only)."""
 
-    length_m: float = 2.64  # 1/10 of the 26.4 m series 21-76 carbody (inferred)
-    width_m: float = 0.20  # inferred
-    thickness_m: float = 0.0117164027  # fitted: first bending 8.8 Hz without bars
+    length_m: float = _L  # 1/10 of the 26.4 m carbody (inferred)
+    width_m: float = _W  # inferred
+    thickness_m: float = _T  # calibrated (no bars): first bending 8.8 Hz
     youngs_pa: float = 70e9  # aluminium (typical handbook value)
     density_kg_m3: float = 2700.0  # aluminium (typical handbook value)
-    n_bending: int = 4
+    n_bending: int = 8  # 8 bending modes: the bars' peak within 1 % of a 20-mode basis (docs/lab.md)
     support_x: tuple[float, float] = (0.224, 0.776)  # rubber supports near the bending nodes (inferred)
     support_k_n_per_m: float = 3000.0  # each rubber element (inferred: bounce ≈ 3 Hz)
-    support_zeta: float = 0.06  # rubber modes (inferred)
-    bending_zeta: float = 0.0343072113  # fitted: 2.119 m/(N·s²) without bars
-    bars_x: tuple[float, float] = (0.10, 0.90)  # bar attachment sections (inferred)
-    bars_rot_stiffness_nm_per_rad: float = 1629.23873  # k_e·e², fitted: 13.2 Hz with bars
-    bars_bending_zeta: float = 0.0579378160  # fitted: 1.25 m/(N·s²) with bars
+    support_eta: float = 0.12  # loss factor of the rubber (inferred; ζ ≈ 0.06 of the rubber modes)
+    beam_eta: float = 0.0686148  # calibrated (no bars): 2.119 m/(N·s²) — includes the beam's joints and clamps
+    # Anti-bending bars (BarLine): a 1:10 model of the full-size design (scale_model_bars)
+    bars_x: tuple[float, float] = (0.5 - _SPAN / _L / 2, 0.5 + _SPAN / _L / 2)  # supports (fractions of L)
+    bars_h_m: float = _DEPTH  # bar axis below the neutral axis (1/10 of the thesis's 1.2 m)
+    bars_d_m: float = _DIAMETER  # steel bar diameter, stiffness number of the full-size design
+    bars_E_pa: float = 2.1e11  # steel (handbook)
+    bars_n: int = 2  # one bar on each side (thesis fig. 8.9)
+    bars_K: float = 2.0  # fastening stiffness factor k_x = K·k (guess: the middle of Table 6.1's 0.5-5 range)
+    bars_eta_bar: float = 0.01  # steel bar: 2 × the thesis's 0.005 (section 7.5)
+    bars_eta_joint: float = 0.1  # clamped fastening, friction (guess: no value in the thesis)
     drive_x: float = 0.0  # shaker at one end (thesis 8.3.1)
     # LDS V201 shaker and LDS PA25E amplifier (all inferred; the datasheets' values are unconfirmed)
     shaker_bl_n_per_a: float = 2.0
@@ -83,12 +126,20 @@ class BenchParams:
     def bending_ei(self) -> float:
         return self.youngs_pa * self.width_m * self.thickness_m ** 3 / 12.0
 
+    @property
+    def bar_line(self) -> BarLine:
+        """The bars as the shared bar element (:mod:`logger.lab.bars`)."""
+        return BarLine(E=self.bars_E_pa, d=self.bars_d_m, l=(self.bars_x[1] - self.bars_x[0]) * self.length_m,
+                       h=self.bars_h_m, K=self.bars_K, n=self.bars_n, eta_bar=self.bars_eta_bar,
+                       eta_joint=self.bars_eta_joint)
+
     def describe(self) -> dict[str, str]:
         d = {k: (",".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}")
              for k, v in dataclasses.asdict(self).items()}
         d["mass_kg"] = f"{self.mass_kg:.4g}"
-        d["provenance"] = ("inferred; thickness, bending_zeta, bars_rot_stiffness, bars_bending_zeta fitted to "
-                           "the thesis 8.3.2 (8.8 Hz / 2.119, 13.2 Hz / 1.25 m/(N s^2))")
+        d["provenance"] = ("inferred; thickness and beam_eta calibrated on the no-bars bench to the thesis 8.3.2 "
+                           "(8.8 Hz, 2.119 m/(N s^2)); bars a 1:10 model of the full-size design, fastening K and "
+                           "loss factor guessed; the with-bars response is predicted")
         return d
 
 
@@ -113,27 +164,43 @@ def _basis(p: BenchParams, x: np.ndarray, derivative: bool = False) -> np.ndarra
     return np.array(rows)
 
 
-def structure(p: BenchParams, bars: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mass, damping and stiffness matrices of the beam on its supports (Ritz coordinates)."""
+def stiffness_parts(p: BenchParams, bars: bool) -> list[tuple[np.ndarray, float]]:
+    """The elements' stiffness matrices (Ritz coordinates) with their loss factors: beam bending,
+    rubber supports, and the bars if fitted."""
     n = 2 + p.n_bending
     m = p.mass_kg
     w_free = np.array([0.0, 0.0] + [b * b / p.length_m ** 2 * math.sqrt(p.bending_ei / (p.density_kg_m3 * p.width_m * p.thickness_m))
                                      for b in FREE_FREE_BETA_L[: p.n_bending]])
-    M = m * np.eye(n)
-    K = m * np.diag(w_free ** 2)
     psi_s = _basis(p, np.array(p.support_x) * p.length_m)
-    K = K + p.support_k_n_per_m * psi_s @ psi_s.T
+    parts = [(m * np.diag(w_free ** 2), p.beam_eta), (p.support_k_n_per_m * psi_s @ psi_s.T, p.support_eta)]
     if bars:
+        line = p.bar_line
         d = _basis(p, np.array(p.bars_x) * p.length_m, derivative=True)
-        g = d[:, 1] - d[:, 0]
-        K = K + p.bars_rot_stiffness_nm_per_rad * np.outer(g, g)
-    # Modal damping on the modes of the beam on its supports.
+        parts.append((line.rot_stiffness * np.outer(d[:, 1] - d[:, 0], d[:, 1] - d[:, 0]), line.eta))
+    assert parts[0][0].shape == (n, n)
+    return parts
+
+
+def structure(p: BenchParams, bars: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mass, damping and stiffness matrices of the beam on its supports (Ritz coordinates); the
+    damping is modal, from the elements' loss factors (modal strain energy)."""
+    n = 2 + p.n_bending
+    M = p.mass_kg * np.eye(n)
+    parts = stiffness_parts(p, bars)
+    K = sum(Kj for Kj, _ in parts)
     w2, phi = _eig(K, M)
     w = np.sqrt(np.maximum(w2, 0.0))
-    zeta = np.full(n, p.bars_bending_zeta if bars else p.bending_zeta)
-    zeta[:2] = p.support_zeta
+    zeta = strain_energy_damping(phi, parts)
     C = M @ phi @ np.diag(2 * zeta * w) @ phi.T @ M
     return M, C, K
+
+
+def modal_damping(p: BenchParams, bars: bool) -> np.ndarray:
+    """Damping ratio of each mode of the beam on its supports (ascending frequency)."""
+    n = 2 + p.n_bending
+    parts = stiffness_parts(p, bars)
+    _, phi = _eig(sum(Kj for Kj, _ in parts), p.mass_kg * np.eye(n))
+    return strain_energy_damping(phi, parts)
 
 
 def _eig(K: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -176,23 +243,25 @@ def peak(p: BenchParams, bars: bool, band_hz: tuple[float, float] = (5.0, 20.0))
     return float(res.x), float(-res.fun)
 
 
-def fit_bench(p: BenchParams = THESIS_BENCH, *, f_no_bars=8.8, a_no_bars=2.119, f_bars=13.2, a_bars=1.25) -> BenchParams:
-    """Fit thickness, bending damping, bar stiffness and bending damping with bars to the thesis's
-    four numbers (section 8.3.2). Returns the fitted parameters (deterministic)."""
+def calibrate_no_bars(p: BenchParams = THESIS_BENCH, *, f_no_bars: float = 8.8, a_no_bars: float = 2.119) -> BenchParams:
+    """The one calibration of the bench, on the **no-bars** bench only: the beam thickness so that
+    the mid-beam accelerance peaks at ``f_no_bars`` and the beam's loss factor so that the peak is
+    ``a_no_bars`` (the thesis, section 8.3.2). The bars' geometry follows the thickness
+    (:func:`scale_model_bars`); nothing is fitted to the with-bars numbers. Deterministic."""
     from scipy.optimize import brentq
 
-    def solve(p: BenchParams, name: str, bars: bool, which: int, target: float, lo: float, hi: float) -> BenchParams:
+    def solve(p: BenchParams, name: str, which: int, target: float, lo: float, hi: float) -> BenchParams:
         def err(v: float) -> float:
-            return peak(dataclasses.replace(p, **{name: v}), bars)[which] - target  # type: ignore[arg-type]
+            return peak(dataclasses.replace(p, **{name: v}), False)[which] - target  # type: ignore[arg-type]
 
-        return dataclasses.replace(p, **{name: brentq(err, lo, hi, xtol=1e-9)})
+        return dataclasses.replace(p, **{name: brentq(err, lo, hi, xtol=1e-10)})
 
     for _ in range(3):  # the damping moves the peak a little: iterate to a fixed point
-        p = solve(p, "thickness_m", False, 0, f_no_bars, 0.009, 0.015)
-        p = solve(p, "bending_zeta", False, 1, a_no_bars, 0.002, 0.3)
-        p = solve(p, "bars_rot_stiffness_nm_per_rad", True, 0, f_bars, 100.0, 1e4)
-        p = solve(p, "bars_bending_zeta", True, 1, a_bars, 0.002, 0.3)
-    return p
+        p = solve(p, "thickness_m", 0, f_no_bars, 0.009, 0.015)
+        p = solve(p, "beam_eta", 1, a_no_bars, 0.004, 0.6)
+    span, depth, diameter = scale_model_bars(p.length_m, p.bending_ei, p.bars_E_pa)
+    return dataclasses.replace(p, bars_x=(0.5 - span / p.length_m / 2, 0.5 + span / p.length_m / 2),
+                               bars_h_m=depth, bars_d_m=diameter)
 
 
 # ---- the bench in time: drive voltage → force and accelerations -------------------------------

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+from logger.lab.bars import BarLine, series_stiffness
 from processing import AnalysisError
 
 from .params import read_param_toml
@@ -55,7 +56,6 @@ __all__ = [
     "parse_bar_overrides",
     "split_overrides",
     "bar_param_help",
-    "beam_model",
 ]
 
 BAR_MODELS = ("none", "non-inertia", "inertia")
@@ -155,10 +155,16 @@ class BarParams:
 
     @property
     def k_e(self) -> float:
-        """Equivalent longitudinal stiffness of one bar with its two end fastenings in series."""
-        if math.isinf(self.K):
-            return self.k
-        return 1.0 / (1.0 / self.k + 2.0 / self.k_x)
+        """Equivalent longitudinal stiffness of one bar with its two end fastenings in series
+        (:func:`logger.lab.bars.series_stiffness`, the one bar element the lab bench also uses)."""
+        return series_stiffness(self.k, self.K)
+
+    @property
+    def line(self) -> BarLine:
+        """These bars as the shared longitudinal bar element (:class:`logger.lab.bars.BarLine`):
+        the stiffness n·k_e·h² the non-inertia model adds. The thesis gives no fastening damping
+        (``eta_joint`` = 0); the bar's loss factor is 2·zeta."""
+        return BarLine(E=self.E, d=self.d, l=self.l, h=self.h, K=self.K, n=int(self.n_bars), eta_bar=2 * self.zeta)
 
     def mu(self, omega_bending: float) -> float:
         """Kelvin–Voigt structural damping coefficient μ (s) equivalent to ``zeta`` at ω."""
@@ -259,47 +265,3 @@ def split_overrides(items: Iterable[str]) -> tuple[list[str], dict[str, float]]:
         else:
             vehicle.append(item)
     return vehicle, parse_bar_overrides(bar_items)
-
-
-def beam_model(
-    *,
-    length: float,
-    mass: float,
-    EI: float,
-    zeta: float,
-    support_k: float,
-    support_c: float,
-    support_x: float,
-    bars: str = "none",
-    bar_params: BarParams | None = None,
-    name: str = "beam",
-):
-    """A free-free beam on two elastic supports, with or without bars: the chapter-6 model
-    (carbody on its secondary suspension, bogies imposed and held still) for a beam of any
-    size — e.g. the 1:10 scale carbody of the lab bench (the thesis, section 8.3).
-
-    ``length`` (m), ``mass`` (kg, uniform), ``EI`` (N·m²), ``zeta`` (structural damping ratio
-    of the first bending mode), ``support_k``/``support_c`` (N/m, N·s/m: one support, vertical
-    Kelvin–Voigt), supports at x = ±``support_x`` from the centre. Returns a
-    :class:`~processing.model.matrices.VehicleModel` (flexible carbody, suspension A, imposed
-    bogies) for :func:`processing.model.response.modes` and
-    :func:`processing.model.response.accelerance`.
-    """
-    from processing.model.matrices import VehicleModel  # matrices imports this module
-    from processing.model.params import VehicleParams
-
-    for label, v in (("length", length), ("mass", mass), ("EI", EI), ("support_k", support_k), ("support_x", support_x)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise AnalysisError(f"beam {label} must be > 0, got {v!r}")
-    if support_x >= length / 2:
-        raise AnalysisError(f"beam supports at ±{support_x:g} m must lie inside the beam (length {length:g} m)")
-    if bars != "none" and bar_params is None:
-        raise AnalysisError("a beam with bars needs bar_params (the reference bars are for the full-size carbody)")
-    a_b = min(1e-3, (length / 2 - support_x) / 2)  # bogie geometry is unused with imposed bogies
-    params = VehicleParams(
-        m_c=mass, L=length, a_c=support_x, J_c=mass * length**2 / 12, EI=EI, zeta_structural=zeta,
-        m_b=1.0, a_b=a_b, J_b=1.0, k_zc=support_k / 2, c_zc=support_c / 2, k_zb=1.0, c_zb=0.0,
-        k_xc=0.0, c_xc=0.0, h_c=0.0, h_b=0.0, k_thc=0.0, c_thc=0.0, m_o=1.0, k_H=1.0, m_s=1.0, k_zs=1.0, c_zs=0.0,
-        name=name,
-    )
-    return VehicleModel(params, "flexible", "A", "rigid", bars, "imposed", bar_params)

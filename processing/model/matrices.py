@@ -40,7 +40,7 @@ from processing import AnalysisError
 from processing.model.bars import BAR_MODELS, BOGIE_MODELS, BarParams
 from processing.model.params import VehicleParams
 
-__all__ = ["VehicleModel", "FreeFreeMode", "CARBODY_MODELS", "SUSPENSION_MODELS", "TRACK_MODELS", "BAR_MODELS", "BOGIE_MODELS"]
+__all__ = ["VehicleModel", "beam_model", "FreeFreeMode", "CARBODY_MODELS", "SUSPENSION_MODELS", "TRACK_MODELS", "BAR_MODELS", "BOGIE_MODELS"]
 
 CARBODY_MODELS = ("rigid", "flexible")
 SUSPENSION_MODELS = ("A", "B", "C", "D")
@@ -262,8 +262,9 @@ class VehicleModel:
         nb = bp.n_bars
         x1, x2 = bp.support_x()
         # longitudinal: the bar pair stretched by h·(u_c'(x2) − u_c'(x1)); both bar models
+        # (logger.lab.bars.BarLine: n·k_e·h² on the slope difference, the lab bench's bar too)
         dslope = float(self.mode.slope(x2) - self.mode.slope(x1))
-        add(nb * bp.k_e, 0.0, {"q": bp.h * dslope})
+        add(bp.line.rot_stiffness, 0.0, {"q": dslope})
         if self.bars != "inertia":
             return
         m = nb * bp.mass
@@ -338,3 +339,44 @@ class VehicleModel:
         A[n:, :n] = -minv @ self.K
         A[n:, n:] = -minv @ self.C
         return A, minv
+
+
+def beam_model(
+    *,
+    length: float,
+    mass: float,
+    EI: float,
+    zeta: float,
+    support_k: float,
+    support_c: float,
+    support_x: float,
+    bars: str = "none",
+    bar_params: BarParams | None = None,
+    name: str = "beam",
+):
+    """A free-free beam on two elastic supports, with or without bars: the chapter-6 model
+    (carbody on its secondary suspension, bogies imposed and held still) for a beam of any
+    size — e.g. the 1:10 scale carbody of the lab bench (the thesis, section 8.3).
+
+    ``length`` (m), ``mass`` (kg, uniform), ``EI`` (N·m²), ``zeta`` (structural damping ratio
+    of the first bending mode), ``support_k``/``support_c`` (N/m, N·s/m: one support, vertical
+    Kelvin–Voigt), supports at x = ±``support_x`` from the centre. Returns a
+    :class:`VehicleModel` (flexible carbody, suspension A, imposed
+    bogies) for :func:`processing.model.response.modes` and
+    :func:`processing.model.response.accelerance`.
+    """
+    for label, v in (("length", length), ("mass", mass), ("EI", EI), ("support_k", support_k), ("support_x", support_x)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise AnalysisError(f"beam {label} must be > 0, got {v!r}")
+    if support_x >= length / 2:
+        raise AnalysisError(f"beam supports at ±{support_x:g} m must lie inside the beam (length {length:g} m)")
+    if bars != "none" and bar_params is None:
+        raise AnalysisError("a beam with bars needs bar_params (the reference bars are for the full-size carbody)")
+    a_b = min(1e-3, (length / 2 - support_x) / 2)  # bogie geometry is unused with imposed bogies
+    params = VehicleParams(
+        m_c=mass, L=length, a_c=support_x, J_c=mass * length**2 / 12, EI=EI, zeta_structural=zeta,
+        m_b=1.0, a_b=a_b, J_b=1.0, k_zc=support_k / 2, c_zc=support_c / 2, k_zb=1.0, c_zb=0.0,
+        k_xc=0.0, c_xc=0.0, h_c=0.0, h_b=0.0, k_thc=0.0, c_thc=0.0, m_o=1.0, k_H=1.0, m_s=1.0, k_zs=1.0, c_zs=0.0,
+        name=name,
+    )
+    return VehicleModel(params, "flexible", "A", "rigid", bars, "imposed", bar_params)

@@ -1,5 +1,6 @@
 """The model link (chapter-6 beam model of the bench) and the lab report page."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -23,11 +24,25 @@ def test_model_without_bars_matches_the_bench():
     assert a[k] == pytest.approx(ab, rel=0.02)
 
 
-def test_model_with_bars_raises_the_bending_frequency():
+@pytest.mark.parametrize("bars", [False, True])
+def test_model_and_bench_share_one_bar_model(bars):
+    """processing's chapter-6 model (one bending mode) and the bench's Ritz beam cut to one bending
+    mode are the same physics (beam, rubber, bar element, loss factors): the same accelerance."""
+    f = np.arange(5.0, 20.0, 0.05)
+    p1 = dataclasses.replace(bench.THESIS_BENCH, n_bending=1)
+    np.testing.assert_allclose(predicted_accelerance(bars, f), np.abs(bench.accelerance(p1, bars, f)), rtol=3e-3)
+
+
+def test_with_bars_prediction_one_mode_over_ritz():
+    """The thesis's single-bending-mode method stiffens more than the converged beam: the bars' end
+    moments also bend the higher modes (docs/lab.md, docs/model.md)."""
     f = np.arange(6.0, 20.0, 0.01)
     f0 = f[np.argmax(predicted_accelerance(False, f))]
     f1 = f[np.argmax(predicted_accelerance(True, f))]
-    assert 1.4 < f1 / f0 < 1.7  # the one-mode model: +59 % (the bench: +50 %), see docs/lab.md
+    fr, _ = bench.peak(bench.THESIS_BENCH, True)
+    f20, _ = bench.peak(dataclasses.replace(bench.THESIS_BENCH, n_bending=20), True)
+    assert f1 > fr > f0 * 1.1
+    assert fr == pytest.approx(f20, rel=0.01)  # the bench's 8 modes are converged within 1 %
 
 
 def test_model_accelerance_cli_json():
@@ -36,7 +51,12 @@ def test_model_accelerance_cli_json():
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     assert doc["peak"]["frequency_hz"] == pytest.approx(8.8)
-    assert len(doc["points"]) == 9
+    assert len(doc["points"]) == 9 and doc["beam_modes"] == 1
+    ritz = subprocess.run([sys.executable, "-m", "processing.cli", "model", "accelerance", "--bars", "non-inertia",
+                           "--beam-modes", "8", "--freqs", "10:12:0.01", "--json"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert ritz.returncode == 0, ritz.stderr
+    assert json.loads(ritz.stdout)["peak"]["frequency_hz"] == pytest.approx(bench.peak(bench.THESIS_BENCH, True)[0], abs=0.01)
     bad = subprocess.run([sys.executable, "-m", "processing.cli", "model", "accelerance", "--point", "2"],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from processing.model.bars import BarParams, beam_model
+from processing.model.bars import BarParams
+from processing.model.matrices import beam_model
 from processing.model.cli import main
 from processing.model.response import accelerance, find_mode, modes
 
