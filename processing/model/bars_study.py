@@ -137,7 +137,7 @@ def add_parser(sub, add_common) -> None:
 
 
 def _cmd_bars_study(args) -> int:
-    from processing.model.cli import model_from_args, parse_band, parse_point, parse_speeds_kmh
+    from processing.model.cli_args import model_from_args, parse_band, parse_point, parse_speeds_kmh
 
     name = args.param[len("bars."):] if args.param.startswith("bars.") else None
     if name is None or name not in BAR_PARAMS:

@@ -24,64 +24,21 @@ from typing import Any, Sequence
 import numpy as np
 
 from processing import AnalysisError, ProcessingError
-from processing.model.bars import BAR_MODELS, BOGIE_MODELS, bar_param_help, builtin_bar_sets, load_bar_params, split_overrides
+from processing.model.bars import BAR_MODELS, BOGIE_MODELS, bar_param_help, builtin_bar_sets
 from processing.model.matrices import CARBODY_MODELS, SUSPENSION_MODELS, TRACK_MODELS, VehicleModel
-from processing.model.params import builtin_param_sets, load_params, parse_overrides
+from processing.model.params import builtin_param_sets
 from processing.model.response import acceleration_psd, frf, modes, rms_vs_speed
 from processing.track import TRACK_SPECTRA
 
+from .cli_args import model_from_args, parse_band, parse_point, parse_speeds_kmh
 from .plot import plot_series
 
 __all__ = ["register", "main", "parse_speeds_kmh", "parse_point", "parse_band", "model_from_args", "DEFAULT_PARAMS"]
 
 
-def parse_speeds_kmh(text: str) -> np.ndarray:
-    """``"120"``, ``"100,140,160"`` or a range ``"MIN:MAX:STEP"`` (inclusive) in km/h."""
-    text = text.strip()
-    try:
-        if ":" in text:
-            parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
-                raise ValueError
-            lo, hi, step = parts
-            speeds = np.arange(lo, hi + step * 1e-9, step)
-        else:
-            speeds = np.array([float(x) for x in text.split(",") if x.strip()])
-    except ValueError:
-        raise AnalysisError(f"--speed expects KMH, KMH,KMH,... or MIN:MAX:STEP, got {text!r}") from None
-    if speeds.size == 0 or np.any(~np.isfinite(speeds)):
-        raise AnalysisError(f"--speed expects KMH, KMH,KMH,... or MIN:MAX:STEP, got {text!r}")
-    if np.any(speeds <= 0):
-        raise AnalysisError(f"speed must be > 0 km/h for a response to the track, got {text!r}")
-    return speeds
-
-
-def parse_point(text: str, a_c: float) -> float:
-    """``middle``, ``bogie1`` (x = +a_c), ``bogie2`` (x = −a_c) or x in metres from the centre."""
-    named = {"middle": 0.0, "m": 0.0, "bogie1": a_c, "b1": a_c, "bogie2": -a_c, "b2": -a_c}
-    key = text.strip().lower()
-    if key in named:
-        return named[key]
-    try:
-        return float(text)
-    except ValueError:
-        raise AnalysisError(f"--point expects middle, bogie1, bogie2 or x in metres, got {text!r}") from None
-
-
 DEFAULT_PARAMS = "series_21_76"
 #: Version of the `carbody model … --json` documents (a changed or removed key is a new version).
 MODEL_SCHEMA_VERSION = 1
-
-
-def parse_band(text: str) -> tuple[float, float]:
-    """``FMIN:FMAX`` in Hz with 0 < FMIN < FMAX."""
-    try:
-        lo, hi = (float(x) for x in text.split(":"))
-    except ValueError:
-        raise AnalysisError(f"--band expects FMIN:FMAX in Hz, got {text!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-        raise AnalysisError(f"--band expects 0 < FMIN < FMAX in Hz, got {text!r}")
-    return lo, hi
 
 
 def _add_common(p: argparse.ArgumentParser, *, plot: bool = True) -> None:
@@ -159,17 +116,6 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 # --- handlers --------------------------------------------------------------------------
-def model_from_args(args) -> VehicleModel:
-    """The model the common options describe (``--set bars.NAME=...`` needs ``--bars``)."""
-    vehicle_sets, bar_overrides = split_overrides(args.set)
-    params = load_params(args.params, parse_overrides(vehicle_sets))
-    bars = getattr(args, "bars", "none")
-    if bar_overrides and bars == "none":
-        raise AnalysisError("--set bars.* needs --bars non-inertia or --bars inertia")
-    bar_params = load_bar_params(args.bar_params, bar_overrides) if bars != "none" else None
-    return VehicleModel(params, args.carbody, args.suspension, args.track, bars, getattr(args, "bogies", "dynamic"), bar_params)
-
-
 _model = model_from_args
 
 
