@@ -31,6 +31,8 @@ def all_freqs(ms, prefix):
 
 @pytest.mark.parametrize("suspension", ["A", "B"])
 def test_table_4_1_models_a_b_coupled(ref, suspension):
+    """Model A's bounce, bogie bounce and bogie pitch are the calibration (see the calibration check
+    below); its pitch and bending, and every model-B number, are predictions."""
     ms = coupled(ref, suspension)
     assert freq(ms, "carbody bounce") == pytest.approx(1.17, rel=REL)
     assert freq(ms, "carbody pitch") == pytest.approx(1.46, rel=REL)
@@ -39,8 +41,12 @@ def test_table_4_1_models_a_b_coupled(ref, suspension):
     assert all_freqs(ms, "bogie pitch") == pytest.approx([9.63, 9.63], rel=REL)
 
 
-def test_model_a_fit_is_tight(ref):
-    # the coupled fit: bounce, mean bogie bounce and bogie pitch are the thesis's numbers
+def test_calibration_check_model_a_reference_fit(ref):
+    """Calibration check, not a validation: k_zc, k_zb and J_b of the reference set were fitted
+    so that the coupled model A returns the thesis's bounce, mean bogie bounce and bogie pitch;
+    EI is the thesis's (Table 3.1), with m_c·L³ derived from the same table. The predictions are
+    the other tests here (pitch 1.46/1.73 Hz, the chapter-6 pair 1.328/8.058 Hz, the wheelset
+    mode, Table 3.1's other stiffnesses)."""
     ms = coupled(ref, "A")
     assert freq(ms, "carbody bounce") == pytest.approx(1.17, abs=0.002)
     assert np.mean(all_freqs(ms, "bogie bounce")) == pytest.approx(6.65, abs=0.002)
@@ -114,7 +120,10 @@ def test_rigid_carbody_has_no_bending(ref):
     assert freq(ms, "carbody bounce") == pytest.approx(1.17, rel=REL)
 
 
-def test_series_21_76_calibration(s2176):
+def test_calibration_check_series_21_76(s2176):
+    """Calibration check: k_zc, k_zb and EI of series_21_76.toml were scaled so that the coupled
+    model returns the measured 1.75 Hz and 8.45 Hz (thesis 8.2.3); only the bogie-mode clearance
+    below is a consequence, not an input."""
     ms = coupled(s2176, "A")
     assert freq(ms, "carbody bounce") == pytest.approx(1.75, abs=0.005)
     assert freq(ms, "carbody bending") == pytest.approx(8.45, abs=0.005)
