@@ -245,20 +245,24 @@ def _bars_section() -> list[str]:
             out.append("")
     bad = [c for c in rows if not c.holds]
     n_fit = sum(c.role == "fit" for c in rows)
-    out += [f"{len(rows) - len(bad)} of {len(rows)} numbers hold ({n_fit} of them were used to infer bars.d and "
-            f"bars.r_theta); {len(bad)} are not reproduced:", ""]
-    def val(group_start: str, quantity: str) -> Check:
-        return next(c for c in rows if c.group.startswith(group_start) and c.quantity == quantity)
-
-    t61 = [val("Table 6.1", f"k_z = 1e+08 N/m, K = {K}") for K in ("inf", "5", "2")]
-    ch73 = val("Fig. 7.3", "carbody bending, k_z = 1e+08 N/m")
-    l5, l8 = val("Bar length", "carbody bending, l = 5.28 m"), val("Bar length", "carbody bending, l = 8.48 m")
-    g76 = [c for c in rows if c.group.startswith("Fig. 7.6")]
+    n_pred = sum(c.role == "held-out" for c in rows)
+    n_pred_ok = sum(c.role == "held-out" and c.holds for c in rows)
+    out += [f"**{len(rows) - len(bad)} of {len(rows)} published numbers hold**: {n_fit} of them were used to infer "
+            f"bars.d and bars.r_theta (calibration, not evidence); of the {n_pred} predictions {n_pred_ok} hold. Every "
+            f"thesis column above is the thesis's own number. The {len(bad)} misses, each with its cause (section 8 "
+            "computes the ones that need a computation):", ""]
+    causes: dict[str, list[Check]] = {}
+    for c in bad:
+        causes.setdefault(c.cause, []).append(c)
+    for cause, cs in causes.items():
+        items = []
+        for c in cs:
+            dev = f"{c.deviation * 100:+.1f} %" if c.kind == "frequency" else f"{c.deviation:+.1f} pt"
+            th = f"{c.thesis:g} Hz" if c.kind == "frequency" else f"{c.thesis:g} %"
+            mv = f"{c.value:.3f} Hz" if c.kind == "frequency" else f"{c.value:.1f} %"
+            items.append(f"{c.group.split(' (')[0].split(':')[0]}, {c.quantity}: {th} → {mv} ({dev})")
+        out.append(f"- {'; '.join(items)}. **Cause:** {cause}.")
     ref = load_params("reference")
-    va = np.array([176.0, 178.0, 250.0]) / 3.6
-    ra0 = rms_vs_speed(VehicleModel(ref, "flexible", "A"), va, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
-    ra1 = rms_vs_speed(VehicleModel(ref, "flexible", "A", "rigid", "non-inertia"), va, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
-    a_rms, a_n = 100 * ra1.rms[:, 0] / ra0.rms[:, 0], 100 * ra1.comfort[:, 0] / ra0.comfort[:, 0]
     vs = np.arange(100.0, 251.0, 2.0)
     rc0 = rms_vs_speed(VehicleModel(ref, "flexible", "C"), vs / 3.6, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
     rc1 = rms_vs_speed(VehicleModel(ref, "flexible", "C", "rigid", "non-inertia"), vs / 3.6, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
@@ -266,25 +270,9 @@ def _bars_section() -> list[str]:
     m1 = vs[vs < 200][int(np.argmin(q[vs < 200]))]
     m2 = vs[vs >= 200][int(np.argmin(q[vs >= 200]))]
     out += [
-        f"- **Table 6.1 at k_z = 100 MN/m (K = ∞, 5, 2)**: the model gives {t61[0].value:.2f} / {t61[1].value:.2f} / "
-        f"{t61[2].value:.2f} Hz against 12.20 / 11.51 / 10.07 Hz. At this stiffness the bars' bounce (12–16 Hz) sits on "
-        "the carbody's bending, the two modes share their energy and which FRF peak one reads as \"carbody bending\" "
-        f"decides the number; the thesis's own ch. 7 value for the same stiffness, 12.78 Hz, is reproduced "
-        f"({ch73.deviation * 100:+.1f} %), and its K = 2 entry (10.07 Hz, out of step with its neighbours) looks like "
-        "the bar-bounce peak. The other 17 entries of the table hold within 2 % with the same parameters.",
-        f"- **Bar length 8.48 m**: {l8.value:.2f} Hz against 13.14 Hz ({l8.deviation * 100:+.1f} %); the 5.28-m value "
-        "holds. Longer bars are modelled with k = E·A/l and k_x = K·k (both fall with l) and the mass of the longer "
-        f"bar; the thesis's increase (+0.98 Hz) is smaller than the model's ({l8.value - l5.value:+.2f} Hz). How the "
-        "thesis scaled the fastening with the length is not stated.",
-        f"- **Fig. 7.6 ratios (r.m.s. 78 % / 69 %, comfort index 59 % / 44 %)**: the model's bars remove more of the "
-        f"mid-carbody vibration: r.m.s. {g76[0].value:.0f} % / {g76[1].value:.0f} %, N_MVZ {g76[2].value:.0f} % / "
-        f"{g76[3].value:.0f} %. Without bars, model C's mid-carbody response is dominated by the bending the "
-        "longitudinal rods excite (section 5: C vs A about +150 % at 165 km/h, c_xc fitted to it), so stiffening the "
-        f"bending removes most of it. With suspension A the same bars give {a_rms[0]:.0f} % / {a_rms[2]:.0f} % (r.m.s.) "
-        f"and {a_n[1]:.0f} % / {a_n[2]:.0f} % (index): the thesis's ratios lie between the two, which points at the "
-        "unpublished rod parameters (k_xc, c_xc, h_c, h_b) rather than at the bars; they were not re-tuned to these "
-        f"ratios. The speeds of the largest reductions (geometric filtering of the bending by the 19-m bogie spacing) "
-        f"are {m1:.0f} and {m2:.0f} km/h in the model against 176 and 250 km/h in the thesis.",
+        "",
+        f"The speeds of the largest r.m.s. reductions (geometric filtering of the bending by the inferred 19-m bogie "
+        f"spacing) are {m1:.0f} and {m2:.0f} km/h in the model against 176 and 250 km/h in the thesis.",
         "",
         "Comfort index: N_MVZ = 6·a_Wb, the vertical part of the mean comfort method of EN 12299 that the "
         "thesis's authors use (M. Dumitriu, D.I. Stănică, Appl. Sci. 2021, 11(9), 3953), with the r.m.s. of the "
@@ -341,6 +329,85 @@ def _bars_trends() -> list[str]:
     return out
 
 
+def _findings() -> list[str]:
+    from processing.model.bars_checks import bar_length_readings, rod_geometry_scan, table_6_1_steps
+
+    out = ["## 8. Published numbers the published model cannot give", "",
+           "Computed here (so reproducible with `scripts/model_validation.py`); nothing below was tuned to the "
+           "thesis's numbers. Inputs: the thesis's parameters where it gives them, the reference set's inferred "
+           "ones otherwise (params/reference.toml says which).", "",
+           "### 8.1 Model C: the rods' geometry decides the bending, the bogie pitch and the fig. 7.6 ratios", "",
+           "The rods of suspension C (k_xc, a distance h_c below the carbody's neutral axis and h_b above the "
+           "bogie's centre of mass) are what lift the carbody pitch from 1.46 Hz (A) to 1.72–1.89 Hz; their "
+           "heights are not published. Each row solves h_c so that the pitch is the thesis's 1.72 Hz at "
+           "k_xc = 10 MN/m, for one h_b:", "",
+           "| h_b (m) | h_c (m) | pitch at 10/15/20 MN/m (thesis 1.72/1.81/1.89) | bending (8.00) | bogie pitch (9.63) | "
+           "r.m.s. 176 / 250 km/h (78 / 69 %) | comfort 178 / 250 km/h (59 / 44 %) |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rod_geometry_scan():
+        out.append(f"| {r.h_b:g} | {r.h_c:.3f} | {' / '.join(f'{x:.3f}' for x in r.pitch_trio)} | {r.bending:.3f} | "
+                   f"{r.bogie_pitch:.3f} | {r.rms_176:.1f} / {r.rms_250:.1f} | {r.comfort_178:.1f} / {r.comfort_250:.1f} |")
+    out += ["",
+            "- **Bending 8.00 Hz in model C cannot follow**: the same rod term h_c·X'(±a_c) that resists the pitch "
+            "resists the bending slope, so with the published pitch the coupled bending is 8.32–8.35 Hz for every "
+            "h_b. The thesis's 8.00 Hz for fig. 7.2 (a) is its "
+            "chapter-5 (suspension A) number, quoted.",
+            "- **Bogie pitch 9.63 Hz in model C** needs h_b ≈ 0 (the rods at the bogie's centre of mass); then the "
+            "pitch at 20 MN/m is 1.94 Hz (+2.8 %): the thesis's pitch trio and its model-C bogie pitch cannot both hold.",
+            "- **Fig. 7.6's ratios are set by h_b**, not by the bars: from 90 % (h_b = 0) to 56 % (h_b = 0.235 m, the "
+            "value the pitch trio gives, used by the reference set). The thesis's 78 / 69 % and 59 / 44 % lie at "
+            "h_b ≈ 0.05–0.1 m, where the pitch at 20 MN/m misses by 2.2–2.6 %. So the published ratios and the "
+            "published pitch trio cannot both follow from model C with one rod geometry; the reference set keeps "
+            "the trio (a frequency the thesis states three times) and lists the ratios as misses.", ""]
+    out += ["### 8.2 Table 6.1 at k_z = 100 MN/m", "",
+            "Rise of the carbody bending from k_z = 100 MN/m to 1 GN/m, per K (ch. 6 vehicle, inertia bars):", "",
+            "| K | thesis (Hz) | model (Hz) |", "|---|---|---|"]
+    for K, th, mo in table_6_1_steps():
+        out.append(f"| {K:g} | {th:+.2f} | {mo:+.3f} |")
+    ref = load_params("reference")
+    bars = load_bar_params("reference")
+    cells = []
+    for kz, th6, th7 in ((100e6, 12.20, 12.78), (1e9, 13.21, 13.52), (10e9, 13.52, 13.60)):
+        f6 = find_mode(modes(VehicleModel(ref, "flexible", "A", "rigid", "inertia", "imposed", bars.replace(k_z=kz)), fmax_hz=500.0),
+                       "carbody bending").frequency_hz
+        f7 = find_mode(modes(VehicleModel(ref, "flexible", "C", "rigid", "inertia", "dynamic", bars.replace(k_z=kz)), fmax_hz=500.0),
+                       "carbody bending").frequency_hz
+        cells.append(f"| {kz:.0e} | {th6:.2f} → {th7:.2f} ({th7 - th6:+.2f}) | {f6:.3f} → {f7:.3f} ({f7 - f6:+.3f}) |")
+    out += ["", "The same bars and fastening (K = ∞) on the ch. 6 vehicle (Table 6.1) and on the ch. 7 vehicle (fig. 7.3):", "",
+            "| k_z (N/m) | thesis, Table 6.1 → fig. 7.3 (Hz) | model (Hz) |", "|---|---|---|", *cells, "",
+            "In the model the rise shrinks steadily as the fastening softens, and the vehicle changes the bending by "
+            "+0.1–0.2 Hz at every k_z. The thesis's row at 100 MN/m does neither: its K = 2 step (+0.86 Hz) is out of "
+            "line with its K = 5 and K = 1 steps, and its K = ∞ value is 0.58 Hz below its own fig. 7.3 value for "
+            "the same bars (12.78 Hz, which the model reproduces). The row is inconsistent with the thesis's other "
+            "numbers, not only with the model.", ""]
+    readings = bar_length_readings()
+    out += ["### 8.3 Bar length 8.48 m (k_z = 10 GN/m, K = 5)", "", "| reading of K for the longer bar | l = 5.28 m | l = 8.48 m |",
+            "|---|---|---|", *[f"| {k} | {a:.3f} Hz | {b:.3f} Hz |" for k, (a, b) in readings.items()],
+            "| thesis | 12.16 Hz | 13.14 Hz |", "",
+            "Neither reading gives the thesis's +0.98 Hz; a fastening that softens faster than the bar would, but the "
+            "thesis does not say how it scaled the fastening with the length.", ""]
+    v = np.array([176.0, 178.0, 250.0]) / 3.6
+
+    def ratios(susp="C", track=RMS_TRACK, band=RMS_BAND):
+        r0 = rms_vs_speed(VehicleModel(ref, "flexible", susp), v, (0.0,), track=track, band_hz=band)
+        r1 = rms_vs_speed(VehicleModel(ref, "flexible", susp, "rigid", "non-inertia"), v, (0.0,), track=track, band_hz=band)
+        return (100 * r1.rms[:, 0] / r0.rms[:, 0], 100 * r1.comfort[:, 0] / r0.comfort[:, 0], 100 * r1.wz[:, 0] / r0.wz[:, 0])
+
+    out += ["### 8.4 Fig. 7.6: what else could set the ratios", "",
+            "| variant | r.m.s. 176 / 250 km/h | N_MVZ 178 / 250 km/h | Sperling W_z 178 / 250 km/h |", "|---|---|---|---|",
+            "| thesis | 78 / 69 % | 59 / 44 % | – |"]
+    for label, kw in (("reference (C, ORE B176 low, 0.1–20 Hz)", {}), ("band 0.5–80 Hz", {"band": (0.5, 80.0)}),
+                      ("ORE B176 high", {"track": "ORE_B176_high"}), ("FRA class 3", {"track": "FRA_3"}),
+                      ("suspension A (no rods)", {"susp": "A"}), ("suspension D", {"susp": "D"})):
+        r, n, w = ratios(**kw)
+        out.append(f"| {label} | {r[0]:.1f} / {r[2]:.1f} % | {n[1]:.1f} / {n[2]:.1f} % | {w[1]:.1f} / {w[2]:.1f} % |")
+    out += ["", "The band, the track spectrum's shape and level move the ratios by less than a point; Sperling's W_z "
+            "(a 0.3 power of the weighted energy) cannot give ratios as low as the thesis's comfort ones, so the "
+            "thesis's index is linear in a weighted r.m.s., as N_MVZ is. Only the rods (suspension A at one end, "
+            "h_b in 8.1) move the ratios by tens of points.", ""]
+    return out
+
+
 def render() -> str:
     ref = load_params("reference")
     lines = ["# Vehicle model validation", "",
@@ -356,6 +423,7 @@ def render() -> str:
     lines += _series_21_76()
     lines += _bars_section()
     lines += _bars_trends()
+    lines += _findings()
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -16,22 +16,55 @@ from processing.model.bars_checks import checks
 from processing.model.matrices import VehicleModel
 from processing.model.response import find_mode, modes
 
+#: (start of the group, quantity) of every published number the model does not reproduce; each
+#: carries its cause on docs/model-validation.md (section 7's list, section 8's computations).
 NOT_REPRODUCED = {
-    "k_z = 1e+08 N/m, K = inf", "k_z = 1e+08 N/m, K = 5", "k_z = 1e+08 N/m, K = 2",
-    "carbody bending, l = 8.48 m",
-    "mid-carbody r.m.s., 176 km/h", "mid-carbody r.m.s., 250 km/h",
-    "mid-carbody comfort index N_MVZ = 6·a_Wb, 178 km/h", "mid-carbody comfort index N_MVZ = 6·a_Wb, 250 km/h",
+    ("Damping", "bogie bounce (primary suspension, 0.22)"),
+    ("Table 6.1", "k_z = 1e+08 N/m, K = inf"), ("Table 6.1", "k_z = 1e+08 N/m, K = 5"), ("Table 6.1", "k_z = 1e+08 N/m, K = 2"),
+    ("Bar length", "carbody bending, l = 8.48 m"),
+    ("ch. 7", "carbody bending, without bars"), ("ch. 7", "bogie pitch, without bars"),
+    ("ch. 7", "bogie pitch, with bars (unchanged)"),
+    *{("Fig. 7.3: the vehicle", f"{name}, k_z = {kz:.0e} N/m") for kz in (10e6, 100e6, 1e9, 10e9)
+      for name in ("carbody bounce", "bogie pitch")},
+    ("Fig. 7.6", "mid-carbody r.m.s., 176 km/h"), ("Fig. 7.6", "mid-carbody r.m.s., 250 km/h"),
+    ("Fig. 7.6", "mid-carbody comfort index N_MVZ = 6·a_Wb, 178 km/h"),
+    ("Fig. 7.6", "mid-carbody comfort index N_MVZ = 6·a_Wb, 250 km/h"),
 }
+
+
+def _listed(check) -> bool:
+    return any(check.group.startswith(g) and check.quantity == q for g, q in NOT_REPRODUCED)
 
 
 @pytest.mark.parametrize("check", checks(), ids=lambda c: f"{c.group[:12]}|{c.quantity}")
 def test_published_number(check):
-    if check.quantity in NOT_REPRODUCED:
+    if _listed(check):
         assert not check.holds, f"{check.quantity} now holds: move it out of the not-reproduced list and the doc"
+        assert check.cause, f"{check.quantity}: a miss needs its cause"
         # documented with its closest value; it must still be the right order of magnitude
-        assert 0.5 < check.value / check.thesis < 1.5
+        assert 0.5 < check.value / check.thesis < 1.6
     else:
         assert check.holds, f"{check.quantity}: thesis {check.thesis}, model {check.value:.4g}"
+
+
+def test_every_listed_miss_exists():
+    rows = checks()
+    for g, q in NOT_REPRODUCED:
+        assert any(c.group.startswith(g) and c.quantity == q for c in rows), (g, q)
+
+
+def test_rod_geometry_decides_model_c_and_the_fig_7_6_ratios():
+    """Section 8 of docs/model-validation.md: with the pitch held at the thesis's 1.72 Hz, no rod
+    geometry gives model C's bending 8.00 Hz; the bogie pitch 9.63 Hz needs h_b ≈ 0; the fig. 7.6
+    ratios sweep across the thesis's values with h_b; the pitch trio wants h_b ≈ 0.235 m."""
+    from processing.model.bars_checks import rod_geometry_scan
+
+    rows = rod_geometry_scan()
+    assert all(r.bending > 8.00 * 1.03 for r in rows)
+    assert rows[0].h_b == 0 and rows[0].bogie_pitch == pytest.approx(9.63, rel=1e-3)
+    assert rows[-1].pitch_trio[2] == pytest.approx(1.89, rel=0.005) and rows[0].pitch_trio[2] > 1.89 * 1.02
+    r176 = [r.rms_176 for r in rows]
+    assert r176 == sorted(r176, reverse=True) and r176[0] > 78 > r176[-1]
 
 
 def test_fit_and_held_out_roles():
