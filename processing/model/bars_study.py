@@ -74,6 +74,7 @@ def bars_study(
     band_hz: tuple[float, float] = (0.1, 20.0),
     point_m: float = 0.0,
     n_f: int = 2000,
+    beam_modes: int = 1,
 ) -> BarsStudy:
     """Bending frequency, r.m.s. and comfort index against one bar parameter."""
     if param not in BAR_PARAMS:
@@ -84,12 +85,12 @@ def bars_study(
     v = np.atleast_1d(np.asarray(speeds_mps, dtype=float))
     if vals.size == 0:
         raise AnalysisError("bars-study needs at least one value")
-    base = VehicleModel(vehicle, "flexible", suspension, track, "none", bogies)
+    base = VehicleModel(vehicle, "flexible", suspension, track, "none", bogies, None, beam_modes)
     rb = rms_vs_speed(base, v, (point_m,), track=irregularity, band_hz=band_hz, n_f=n_f)
     f_base = find_mode(modes(base), "carbody bending").frequency_hz
     bend, rms, comfort = [], [], []
     for x in vals:
-        model = VehicleModel(vehicle, "flexible", suspension, track, bars, bogies, bar_params.replace(**{param: float(x)}))
+        model = VehicleModel(vehicle, "flexible", suspension, track, bars, bogies, bar_params.replace(**{param: float(x)}), beam_modes)
         bend.append(find_mode(modes(model), "carbody bending").frequency_hz)
         r = rms_vs_speed(model, v, (point_m,), track=irregularity, band_hz=band_hz, n_f=n_f)
         rms.append(r.rms[:, 0])
@@ -154,7 +155,7 @@ def _cmd_bars_study(args) -> int:
     band = parse_band(args.band)
     st = bars_study(model.params, model.bar_params, name, values, speeds / 3.6, bars=model.bars,
                     suspension=model.suspension, track=model.track, bogies=model.bogies,
-                    irregularity=args.irregularity, band_hz=band, point_m=point)
+                    irregularity=args.irregularity, band_hz=band, point_m=point, beam_modes=model.beam_modes)
     if args.json:
         print(json.dumps({"params": model.params.name, "suspension": model.suspension, "track": model.track,
                           "bogies": model.bogies, "irregularity": args.irregularity, **st.as_json()}))

@@ -52,6 +52,9 @@ def _add_common(p: argparse.ArgumentParser, *, plot: bool = True) -> None:
                    help="anti-bending bars: none, non-inertia (longitudinal springs) or inertia (beams on elastic fastenings)")
     p.add_argument("--bogies", choices=BOGIE_MODELS, default="dynamic",
                    help="dynamic (bounce and pitch on the primary suspension) or imposed (they follow the rails: the thesis's ch. 6 simplified vehicle)")
+    p.add_argument("--beam-modes", type=int, default=1, metavar="N",
+                   help="bending modes of the carbody beam: 1 = the thesis's single-bending-mode method (default); "
+                        "N > 1 adds the next free-free modes (the converged beam: the bars' end moments bend them too)")
     p.add_argument("--bar-params", default="reference", metavar="SET",
                    help=f"bar parameter set: {', '.join(builtin_bar_sets())} or a TOML file with a [bars] section")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -136,7 +139,7 @@ def _freqs(args) -> np.ndarray:
 def _header(model: VehicleModel) -> dict[str, Any]:
     out: dict[str, Any] = {"schema_version": MODEL_SCHEMA_VERSION,
                            "params": model.params.name, "carbody": model.carbody, "suspension": model.suspension, "track": model.track,
-           "bars": model.bars, "bogies": model.bogies}
+           "bars": model.bars, "bogies": model.bogies, "beam_modes": model.beam_modes}
     if model.bar_params is not None:
         out["bar_params"] = {k: (None if math.isinf(v) else v) for k, v in model.bar_params.as_dict().items()}
         out["bar_params"]["name"] = model.bar_params.name
@@ -147,6 +150,8 @@ def _describe(model: VehicleModel) -> str:
     text = f"{model.params.name}: {model.carbody} carbody, suspension {model.suspension}, {model.track} track"
     if model.bogies == "imposed":
         text += ", imposed bogies"
+    if model.flexible and model.beam_modes > 1:
+        text += f", {model.beam_modes} bending modes"
     if model.bars != "none":
         bp = model.bar_params
         text += (f", bars {model.bars} (l {bp.l:g} m, h {bp.h:g} m, k_z {bp.k_z:.3g} N/m, K {bp.K:g}, "

@@ -69,4 +69,5 @@ def model_from_args(args) -> VehicleModel:
     if bar_overrides and bars == "none":
         raise AnalysisError("--set bars.* needs --bars non-inertia or --bars inertia")
     bar_params = load_bar_params(args.bar_params, bar_overrides) if bars != "none" else None
-    return VehicleModel(params, args.carbody, args.suspension, args.track, bars, getattr(args, "bogies", "dynamic"), bar_params)
+    return VehicleModel(params, args.carbody, args.suspension, args.track, bars, getattr(args, "bogies", "dynamic"), bar_params,
+                        getattr(args, "beam_modes", 1))

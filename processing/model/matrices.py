@@ -49,26 +49,36 @@ TRACK_MODELS = ("rigid", "elastic")
 
 @dataclass(frozen=True)
 class FreeFreeMode:
-    """First symmetric bending mode of a uniform free-free Euler–Bernoulli beam of length L.
+    """Bending mode ``index`` (1 = first, symmetric) of a uniform free-free Euler–Bernoulli beam
+    of length L.
 
-    X(ξ) = N·[cosh(βL/2)·cos(βξ) + cos(βL/2)·cosh(βξ)], ξ from the centre, normalised so that
-    (1/L)∫X² dξ = 1 (modal mass = beam mass). βL = 4.7300 is the first root of
-    cos βL · cosh βL = 1; ω = (βL)² √(EI/(m L³)).
+    Symmetric modes (odd index): X(ξ) = N·[cosh(βL/2)·cos(βξ) + cos(βL/2)·cosh(βξ)];
+    antisymmetric (even index): X(ξ) = N·[sinh(βL/2)·sin(βξ) + sin(βL/2)·sinh(βξ)]; ξ from the
+    centre, normalised so that (1/L)∫X² dξ = 1 (modal mass = beam mass). β_nL is the n-th root of
+    cos βL · cosh βL = 1 (4.7300, 7.8532, 10.9956, …); ω = (β_nL)² √(EI/(m L³)).
     """
 
     L: float
+    index: int = 1
     beta_l: float = field(default=0.0)
     norm: float = field(default=0.0)
 
     def __post_init__(self) -> None:
         import scipy.optimize  # lazily: the CLI builds its parser from this module's names
 
-        bl = scipy.optimize.brentq(lambda x: math.cos(x) * math.cosh(x) - 1.0, 4.6, 4.8, xtol=1e-14)
+        if int(self.index) != self.index or self.index < 1:
+            raise AnalysisError(f"bending mode index must be a whole number >= 1, got {self.index!r}")
+        centre = (2 * self.index + 1) * math.pi / 2
+        bl = scipy.optimize.brentq(lambda x: math.cos(x) * math.cosh(x) - 1.0, centre - 0.3, centre + 0.3, xtol=1e-14)
         object.__setattr__(self, "beta_l", bl)
-        xi = np.linspace(-self.L / 2, self.L / 2, 4001)
+        xi = np.linspace(-self.L / 2, self.L / 2, 4001 + 400 * self.index)
         raw = self._raw(xi)
         mean_sq = np.trapezoid(raw**2, xi) / self.L
         object.__setattr__(self, "norm", 1.0 / math.sqrt(mean_sq))
+
+    @property
+    def symmetric(self) -> bool:
+        return self.index % 2 == 1
 
     @property
     def beta(self) -> float:
@@ -76,7 +86,10 @@ class FreeFreeMode:
 
     def _raw(self, xi: np.ndarray) -> np.ndarray:
         b, h = self.beta, self.beta_l / 2
-        return math.cosh(h) * np.cos(b * xi) + math.cos(h) * np.cosh(b * xi)
+        if self.symmetric:
+            return math.cosh(h) * np.cos(b * xi) + math.cos(h) * np.cosh(b * xi)
+        # scaled by 1/cosh(h) against overflow of the higher modes (the norm takes the scale)
+        return (math.sinh(h) * np.sin(b * xi) + math.sin(h) * np.sinh(b * xi)) / math.cosh(h)
 
     def shape(self, xi: np.ndarray | float) -> np.ndarray:
         return self.norm * self._raw(np.asarray(xi, dtype=float))
@@ -84,7 +97,9 @@ class FreeFreeMode:
     def slope(self, xi: np.ndarray | float) -> np.ndarray:
         b, h = self.beta, self.beta_l / 2
         xi = np.asarray(xi, dtype=float)
-        return self.norm * b * (-math.cosh(h) * np.sin(b * xi) + math.cos(h) * np.sinh(b * xi))
+        if self.symmetric:
+            return self.norm * b * (-math.cosh(h) * np.sin(b * xi) + math.cos(h) * np.sinh(b * xi))
+        return self.norm * b * (math.sinh(h) * np.cos(b * xi) + math.sin(h) * np.cosh(b * xi)) / math.cosh(h)
 
     def angular_frequency(self, EI: float, mass: float) -> float:
         return self.beta_l**2 * math.sqrt(EI / (mass * self.L**3))
@@ -101,8 +116,14 @@ class VehicleModel:
     bars: str = "none"
     bogies: str = "dynamic"
     bar_params: BarParams | None = None
+    #: Bending modes of the carbody beam: 1 = the thesis's modal method (chapters 3–7, its first
+    #: bending mode only); N > 1 adds the next free-free modes (symmetric and antisymmetric), the
+    #: converged beam the bars' end moments also bend (docs/model.md).
+    beam_modes: int = 1
 
     def __post_init__(self) -> None:
+        if isinstance(self.beam_modes, bool) or int(self.beam_modes) != self.beam_modes or not 1 <= self.beam_modes <= 20:
+            raise AnalysisError(f"--beam-modes must be a whole number from 1 to 20, got {self.beam_modes!r}")
         if self.carbody not in CARBODY_MODELS:
             raise AnalysisError(f"unknown carbody model {self.carbody!r}; choose rigid or flexible")
         if self.suspension not in SUSPENSION_MODELS:
@@ -131,7 +152,22 @@ class VehicleModel:
 
     @cached_property
     def mode(self) -> FreeFreeMode:
-        return FreeFreeMode(self.params.L)
+        return self.bending_modes[0]
+
+    @cached_property
+    def bending_modes(self) -> tuple[FreeFreeMode, ...]:
+        return tuple(FreeFreeMode(self.params.L, n) for n in range(1, int(self.beam_modes) + 1))
+
+    @cached_property
+    def bending_coords(self) -> tuple[str, ...]:
+        """Modal coordinates of the bending modes: ``q`` (first), ``q2``, ``q3``, …"""
+        return tuple("q" if n == 1 else f"q{n}" for n in range(1, int(self.beam_modes) + 1))
+
+    def _bend(self, x: float, what: str = "shape", scale: float = 1.0) -> dict[str, float]:
+        """{coordinate: scale·X_n(x)} (or X_n'(x)) over the bending modes (empty for a rigid carbody)."""
+        if not self.flexible:
+            return {}
+        return {c: scale * float(getattr(m, what)(x)) for c, m in zip(self.bending_coords, self.bending_modes)}
 
     @cached_property
     def wheelset_x(self) -> np.ndarray:
@@ -152,7 +188,7 @@ class VehicleModel:
 
     @cached_property
     def coordinates(self) -> tuple[str, ...]:
-        names = ["z_c", "theta_c"] + (["q"] if self.flexible else [])
+        names = ["z_c", "theta_c"] + (list(self.bending_coords) if self.flexible else [])
         if self.bars == "inertia":
             names += ["z_a", "theta_a", "q_a"]
         if self.bogies == "dynamic":
@@ -209,33 +245,29 @@ class VehicleModel:
         M[self._idx("z_c"), self._idx("z_c")] = p.m_c
         M[self._idx("theta_c"), self._idx("theta_c")] = p.J_c
         if self.flexible:
-            iq = self._idx("q")
-            M[iq, iq] = p.m_c  # modal mass (normalisation of FreeFreeMode)
-            w_b = self.mode.angular_frequency(p.EI, p.m_c)
-            K[iq, iq] += p.m_c * w_b**2
-            C[iq, iq] += 2 * p.zeta_structural * w_b * p.m_c
+            w_1 = self.mode.angular_frequency(p.EI, p.m_c)
+            for coord, mode in zip(self.bending_coords, self.bending_modes):
+                iq = self._idx(coord)
+                M[iq, iq] = p.m_c  # modal mass (normalisation of FreeFreeMode)
+                w_b = mode.angular_frequency(p.EI, p.m_c)
+                K[iq, iq] += p.m_c * w_b**2
+                # structural damping as the thesis's Kelvin–Voigt coefficient μ_c = 2ζ/ω₁ (c = μ_c·EI):
+                # the first mode's ratio is zeta_structural, mode n's ζ·ω_n/ω₁
+                C[iq, iq] += 2 * p.zeta_structural * w_b * (w_b / w_1) * p.m_c
         if self.bars != "none":
             self._add_bars(M, C, add)
         for i, xb in ((1, p.a_c), (2, -p.a_c)):
             if self.bogies == "dynamic":
                 M[self._idx(f"z_b{i}"), self._idx(f"z_b{i}")] = p.m_b
                 M[self._idx(f"theta_b{i}"), self._idx(f"theta_b{i}")] = p.J_b
-            shape = float(self.mode.shape(xb)) if self.flexible else 0.0
-            slope = float(self.mode.slope(xb)) if self.flexible else 0.0
             # secondary vertical (all models)
-            b = {"z_c": 1.0, "theta_c": xb, f"z_b{i}": -1.0}
-            if self.flexible:
-                b["q"] = shape
+            b = {"z_c": 1.0, "theta_c": xb, f"z_b{i}": -1.0, **self._bend(xb)}
             add(2 * p.k_zc, 2 * p.c_zc, b)
             if self.suspension in ("B", "D"):
-                b = {"theta_c": 1.0, f"theta_b{i}": -1.0}
-                if self.flexible:
-                    b["q"] = slope
+                b = {"theta_c": 1.0, f"theta_b{i}": -1.0, **self._bend(xb, "slope")}
                 add(2 * p.k_thc, 2 * p.c_thc, b)
             if self.suspension in ("C", "D"):
-                b = {"theta_c": p.h_c, f"theta_b{i}": p.h_b}
-                if self.flexible:
-                    b["q"] = p.h_c * slope
+                b = {"theta_c": p.h_c, f"theta_b{i}": p.h_b, **self._bend(xb, "slope", p.h_c)}
                 add(2 * p.k_xc, 2 * p.c_xc, b)
         for j in range(4 if self.bogies == "dynamic" else 0):
             i = 1 if j < 2 else 2
@@ -263,8 +295,8 @@ class VehicleModel:
         x1, x2 = bp.support_x()
         # longitudinal: the bar pair stretched by h·(u_c'(x2) − u_c'(x1)); both bar models
         # (logger.lab.bars.BarLine: n·k_e·h² on the slope difference, the lab bench's bar too)
-        dslope = float(self.mode.slope(x2) - self.mode.slope(x1))
-        add(bp.line.rot_stiffness, 0.0, {"q": dslope})
+        s1, s2 = self._bend(x1, "slope"), self._bend(x2, "slope")
+        add(bp.line.rot_stiffness, 0.0, {c: s2[c] - s1[c] for c in s1})
         if self.bars != "inertia":
             return
         m = nb * bp.mass
@@ -276,10 +308,10 @@ class VehicleModel:
         add(m * w_a**2, 2 * bp.zeta * w_a * m, {"q_a": 1.0})
         for s_bar, x_c in ((-bp.l / 2, x1), (bp.l / 2, x2)):
             add(nb * bp.k_z, 0.0, {"z_a": 1.0, "theta_a": s_bar, "q_a": float(self.bar_mode.shape(s_bar)),
-                                   "z_c": -1.0, "theta_c": -x_c, "q": -float(self.mode.shape(x_c))})
+                                   "z_c": -1.0, "theta_c": -x_c, **self._bend(x_c, "shape", -1.0)})
             if bp.k_th > 0:
                 add(nb * bp.k_th, 0.0, {"theta_a": 1.0, "q_a": float(self.bar_mode.slope(s_bar)),
-                                           "theta_c": -1.0, "q": -float(self.mode.slope(x_c))})
+                                           "theta_c": -1.0, **self._bend(x_c, "slope", -1.0)})
 
     def bar_output_row(self, s_m: float = 0.0) -> np.ndarray:
         """Row r with u(s) = r·x: vertical displacement of the bars at s from their centre
@@ -324,7 +356,8 @@ class VehicleModel:
         r[self._idx("z_c")] = 1.0
         r[self._idx("theta_c")] = x_m
         if self.flexible:
-            r[self._idx("q")] = float(self.mode.shape(x_m))
+            for c, v in self._bend(x_m).items():
+                r[self._idx(c)] = v
         return r
 
     def output_rows(self, points_m) -> np.ndarray:

@@ -58,6 +58,8 @@ class Mode:
 def _group(coord: str) -> str:
     if coord in _GROUPS:
         return _GROUPS[coord]
+    if coord[:1] == "q" and coord[1:].isdigit():  # the higher bending modes (--beam-modes)
+        return "carbody bending"
     if coord.startswith("z_o") or coord.startswith("z_s"):
         return "wheelset on track"
     return coord

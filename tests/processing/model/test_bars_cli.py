@@ -115,3 +115,25 @@ def test_force_accelerance_of_a_free_free_beam():
     Hb = accelerance(mb, f, -1.32, (0.0,), on="carbody")
     assert f[np.argmax(np.abs(Hb[0]) * (f > 10))] == pytest.approx(fb, abs=0.05)
     assert accelerance(mb, f[:5], -1.32, (0.0,), on="bars").shape == (1, 5)
+
+
+def test_beam_modes_option_gives_the_converged_beam(capsys):
+    """--beam-modes N: the thesis's one-bending-mode method (N = 1) against the converged beam.
+    Without bars the first bending does not move with N (the free-free modes are orthogonal and the
+    supports barely couple them); with the bars' end moments it falls from 14.05 Hz towards ~10.3 Hz."""
+    def bending(*extra):
+        assert main(["eigen", "--params", "reference", "--bogies", "imposed", "--json", *extra]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        return doc, min(m["frequency_hz"] for m in doc["modes"] if m["name"].startswith("carbody bending"))
+
+    doc1, f1 = bending("--bars", "non-inertia")
+    doc20, f20 = bending("--bars", "non-inertia", "--beam-modes", "20")
+    _, g12 = bending("--bars", "non-inertia", "--beam-modes", "12")
+    _, n1 = bending()
+    _, n20 = bending("--beam-modes", "20")
+    assert doc1["beam_modes"] == 1 and doc20["beam_modes"] == 20
+    assert f1 == pytest.approx(14.05, rel=0.002)
+    assert 10.0 < f20 < 10.6 and g12 - f20 < 0.15  # converging from above (a Ritz basis)
+    assert n20 == pytest.approx(n1, rel=0.002)
+    assert main(["eigen", "--beam-modes", "0"]) == 2
+    assert "--beam-modes" in capsys.readouterr().err
