@@ -299,6 +299,16 @@ def _bars_trends() -> list[str]:
            "| thesis's statement | model |", "|---|---|",
            f"| bars' effect above the bogies marginal (fig. 7.6) | r.m.s. ratio above bogie 1 / 2: mean {ratio[:, 1].mean():.2f} / "
            f"{ratio[:, 2].mean():.2f} (min {ratio[:, 1].min():.2f} / {ratio[:, 2].min():.2f}); mid-carbody mean {ratio[:, 0].mean():.2f} |"]
+    cr = rn.comfort / r0.comfort
+    near = (v * 3.6 >= 130) & (v * 3.6 <= 140)
+    wide = (v * 3.6 >= 100) & (v * 3.6 <= 250)
+    out.append(f"| fig. 7.6: a narrow range around 136 km/h where the mid-carbody comfort index is less influenced | comfort "
+               f"ratio mid-carbody at 130–140 km/h {cr[near, 0].mean():.2f}, mean over 100–250 km/h {cr[wide, 0].mean():.2f} "
+               f"({'holds' if cr[near, 0].mean() > cr[wide, 0].mean() + 0.1 else '**not reproduced**'}) |")
+    hi = v * 3.6 > 200
+    out.append(f"| fig. 7.6: above the bogies the comfort index falls more after 200 km/h, especially above bogie 2 | comfort "
+               f"ratio above bogie 1 / 2, mean over 210–250 km/h: {cr[hi, 1].mean():.2f} / {cr[hi, 2].mean():.2f} "
+               f"({'holds' if cr[hi, 2].mean() < cr[hi, 1].mean() else '**not reproduced**: bogie 2 is reduced less'}) |")
     lo = (v * 3.6 >= 80) & (v * 3.6 <= 175)
     cells = []
     for kz in (10e6, 100e6, 1e9, 10e9):
@@ -342,11 +352,13 @@ def _findings() -> list[str]:
            "heights are not published. Each row solves h_c so that the pitch is the thesis's 1.72 Hz at "
            "k_xc = 10 MN/m, for one h_b:", "",
            "| h_b (m) | h_c (m) | pitch at 10/15/20 MN/m (thesis 1.72/1.81/1.89) | bending (8.00) | bogie pitch (9.63) | "
-           "r.m.s. 176 / 250 km/h (78 / 69 %) | comfort 178 / 250 km/h (59 / 44 %) |",
-           "|---|---|---|---|---|---|---|"]
+           "r.m.s. 176 / 250 km/h (78 / 69 %) | comfort 178 / 250 km/h (59 / 44 %) | comfort ratio 130–140 km/h / "
+           "mean 100–250 km/h (\"less influenced\" near 136) |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in rod_geometry_scan():
         out.append(f"| {r.h_b:g} | {r.h_c:.3f} | {' / '.join(f'{x:.3f}' for x in r.pitch_trio)} | {r.bending:.3f} | "
-                   f"{r.bogie_pitch:.3f} | {r.rms_176:.1f} / {r.rms_250:.1f} | {r.comfort_178:.1f} / {r.comfort_250:.1f} |")
+                   f"{r.bogie_pitch:.3f} | {r.rms_176:.1f} / {r.rms_250:.1f} | {r.comfort_178:.1f} / {r.comfort_250:.1f} | "
+                   f"{r.comfort_136:.2f} / {r.comfort_mean:.2f} |")
     out += ["",
             "- **Bending 8.00 Hz in model C cannot follow**: the same rod term h_c·X'(±a_c) that resists the pitch "
             "resists the bending slope, so with the published pitch the coupled bending is 8.32–8.35 Hz for every "
@@ -356,7 +368,9 @@ def _findings() -> list[str]:
             "pitch at 20 MN/m is 1.94 Hz (+2.8 %): the thesis's pitch trio and its model-C bogie pitch cannot both hold.",
             "- **Fig. 7.6's ratios are set by h_b**, not by the bars: from 90 % (h_b = 0) to 56 % (h_b = 0.235 m, the "
             "value the pitch trio gives, used by the reference set). The thesis's 78 / 69 % and 59 / 44 % lie at "
-            "h_b ≈ 0.05–0.1 m, where the pitch at 20 MN/m misses by 2.2–2.6 %. So the published ratios and the "
+            "h_b ≈ 0.05–0.1 m, where the pitch at 20 MN/m misses by 2.2–2.6 %, and there (h_b ≤ 0.1 m) the "
+            "comfort index is also \"less influenced\" around 136 km/h, as the thesis says, which it is not at "
+            "h_b = 0.235 m. So the published ratios and the "
             "published pitch trio cannot both follow from model C with one rod geometry; the reference set keeps "
             "the trio (a frequency the thesis states three times) and lists the ratios as misses.", ""]
     out += ["### 8.2 Table 6.1 at k_z = 100 MN/m", "",

@@ -126,7 +126,7 @@ def strain_energy_damping(phi: np.ndarray, parts: list[tuple[np.ndarray, float]]
     ``parts`` the elements' stiffness matrices with their loss factors; the total stiffness is
     their sum. ζ_i = Σ η_j φᵢᵀK_jφᵢ / (2 φᵢᵀKφᵢ). A mode with no strain energy (a free rigid-body
     mode) gets ζ = 0."""
-    total = sum(Kj for Kj, _ in parts)
+    total = np.sum([Kj for Kj, _ in parts], axis=0)
     u = np.einsum("ij,ik,kj->j", phi, total, phi)
     d = sum(eta * np.einsum("ij,ik,kj->j", phi, Kj, phi) for Kj, eta in parts)
     out = np.zeros(phi.shape[1])

@@ -187,7 +187,7 @@ def structure(p: BenchParams, bars: bool) -> tuple[np.ndarray, np.ndarray, np.nd
     n = 2 + p.n_bending
     M = p.mass_kg * np.eye(n)
     parts = stiffness_parts(p, bars)
-    K = sum(Kj for Kj, _ in parts)
+    K = np.sum([Kj for Kj, _ in parts], axis=0)
     w2, phi = _eig(K, M)
     w = np.sqrt(np.maximum(w2, 0.0))
     zeta = strain_energy_damping(phi, parts)
@@ -199,7 +199,7 @@ def modal_damping(p: BenchParams, bars: bool) -> np.ndarray:
     """Damping ratio of each mode of the beam on its supports (ascending frequency)."""
     n = 2 + p.n_bending
     parts = stiffness_parts(p, bars)
-    _, phi = _eig(sum(Kj for Kj, _ in parts), p.mass_kg * np.eye(n))
+    _, phi = _eig(np.sum([Kj for Kj, _ in parts], axis=0), p.mass_kg * np.eye(n))
     return strain_energy_damping(phi, parts)
 
 

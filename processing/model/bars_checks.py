@@ -195,6 +195,8 @@ class RodRow:
     rms_250: float  # (thesis 69)
     comfort_178: float  # (thesis 59)
     comfort_250: float  # (thesis 44)
+    comfort_136: float  # comfort ratio at 130-140 km/h ("less influenced" near 136 km/h)
+    comfort_mean: float  # mean comfort ratio over 100-250 km/h
 
 
 ROD_H_B = (0.0, 0.05, 0.1, 0.15, 0.2, 0.235)
@@ -221,8 +223,14 @@ def rod_geometry_scan(h_bs: tuple[float, ...] = ROD_H_B) -> tuple[RodRow, ...]:
         r1 = rms_vs_speed(VehicleModel(p, "flexible", "C", "rigid", "non-inertia"), v, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
         rms = 100 * r1.rms[:, 0] / r0.rms[:, 0]
         com = 100 * r1.comfort[:, 0] / r0.comfort[:, 0]
+        vg = np.arange(100.0, 251.0, 10.0) / 3.6
+        g0 = rms_vs_speed(base, vg, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
+        g1 = rms_vs_speed(VehicleModel(p, "flexible", "C", "rigid", "non-inertia"), vg, (0.0,), track=RMS_TRACK, band_hz=RMS_BAND)
+        cg = g1.comfort[:, 0] / g0.comfort[:, 0]
+        near = (vg * 3.6 >= 130) & (vg * 3.6 <= 140)
         out.append(RodRow(h_b, h_c, (pitch(h_c), pitch(h_c, 15e6), pitch(h_c, 20e6)), find_mode(ms, "carbody bending").frequency_hz,
-                          find_mode(ms, "bogie pitch").frequency_hz, float(rms[0]), float(rms[2]), float(com[1]), float(com[2])))
+                          find_mode(ms, "bogie pitch").frequency_hz, float(rms[0]), float(rms[2]), float(com[1]), float(com[2]),
+                          float(cg[near].mean()), float(cg.mean())))
     return tuple(out)
 
 

@@ -95,7 +95,7 @@ def bars_study(
         r = rms_vs_speed(model, v, (point_m,), track=irregularity, band_hz=band_hz, n_f=n_f)
         rms.append(r.rms[:, 0])
         comfort.append(r.comfort[:, 0])
-    return BarsStudy(param, vals, v * 3.6, float(point_m), bars, np.array(bend), np.array(rms), np.array(comfort),
+    return BarsStudy(param, vals, np.round(v * 3.6, 9), float(point_m), bars, np.array(bend), np.array(rms), np.array(comfort),
                      f_base, rb.rms[:, 0], rb.comfort[:, 0], (float(band_hz[0]), float(band_hz[1])))
 
 
