@@ -361,7 +361,7 @@ def test_debug_anywhere_on_the_line(capsys, good_part, where):
 def test_debug_keeps_bad_input_exit_2_and_shows_an_internal_error(capsys, monkeypatch):
     import processing.cli.analyse as analyse_cli
 
-    rc, out, err = run(capsys, "analyse", "--no-such-option", "--debug")
+    rc, out, err = run(capsys, "analyse", "x", "--no-such-option", "--debug")
     assert_one_line_error(rc, err, "unrecognized arguments: --no-such-option")
 
     def broken(args):

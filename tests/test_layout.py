@@ -129,7 +129,6 @@ def test_processing_imports_without_driver_libraries(monkeypatch):
     assert out.stdout.strip() == "ok"
 
 
-@pytest.mark.xfail(strict=True, reason="the processing/model circles (bars <-> matrices, bars_study <-> cli) are cut on the thesis branch; merged next")
 def test_no_import_cycle_between_modules():
     # Import cycles (lazy imports inside functions included) between any modules of the three
     # packages: every strongly connected component of the import graph is a single module.
@@ -176,7 +175,6 @@ def test_processing_folders_one_job_each():
         assert f"processing/{folder}/" in text
 
 
-@pytest.mark.xfail(strict=True, reason="processing/lab/model.py's cmd_accelerance moves to processing/cli/ after the thesis branch is merged")
 def test_cli_adapters_in_one_place():
     # Every `carbody` subcommand of processing is registered from processing/cli/; no library
     # module of processing defines a register() or takes an argparse namespace.

@@ -74,6 +74,7 @@ def bars_study(
     band_hz: tuple[float, float] = (0.1, 20.0),
     point_m: float = 0.0,
     n_f: int = 2000,
+    beam_modes: int = 1,
 ) -> BarsStudy:
     """Bending frequency, r.m.s. and comfort index against one bar parameter."""
     if param not in BAR_PARAMS:
@@ -84,17 +85,17 @@ def bars_study(
     v = np.atleast_1d(np.asarray(speeds_mps, dtype=float))
     if vals.size == 0:
         raise AnalysisError("bars-study needs at least one value")
-    base = VehicleModel(vehicle, "flexible", suspension, track, "none", bogies)
+    base = VehicleModel(vehicle, "flexible", suspension, track, "none", bogies, None, beam_modes)
     rb = rms_vs_speed(base, v, (point_m,), track=irregularity, band_hz=band_hz, n_f=n_f)
     f_base = find_mode(modes(base), "carbody bending").frequency_hz
     bend, rms, comfort = [], [], []
     for x in vals:
-        model = VehicleModel(vehicle, "flexible", suspension, track, bars, bogies, bar_params.replace(**{param: float(x)}))
+        model = VehicleModel(vehicle, "flexible", suspension, track, bars, bogies, bar_params.replace(**{param: float(x)}), beam_modes)
         bend.append(find_mode(modes(model), "carbody bending").frequency_hz)
         r = rms_vs_speed(model, v, (point_m,), track=irregularity, band_hz=band_hz, n_f=n_f)
         rms.append(r.rms[:, 0])
         comfort.append(r.comfort[:, 0])
-    return BarsStudy(param, vals, v * 3.6, float(point_m), bars, np.array(bend), np.array(rms), np.array(comfort),
+    return BarsStudy(param, vals, np.round(v * 3.6, 9), float(point_m), bars, np.array(bend), np.array(rms), np.array(comfort),
                      f_base, rb.rms[:, 0], rb.comfort[:, 0], (float(band_hz[0]), float(band_hz[1])))
 
 
@@ -137,7 +138,7 @@ def add_parser(sub, add_common) -> None:
 
 
 def _cmd_bars_study(args) -> int:
-    from processing.cli.model import model_from_args, parse_band, parse_point, parse_speeds_kmh
+    from processing.model.cli_args import model_from_args, parse_band, parse_point, parse_speeds_kmh
 
     name = args.param[len("bars."):] if args.param.startswith("bars.") else None
     if name is None or name not in BAR_PARAMS:
@@ -154,7 +155,7 @@ def _cmd_bars_study(args) -> int:
     band = parse_band(args.band)
     st = bars_study(model.params, model.bar_params, name, values, speeds / 3.6, bars=model.bars,
                     suspension=model.suspension, track=model.track, bogies=model.bogies,
-                    irregularity=args.irregularity, band_hz=band, point_m=point)
+                    irregularity=args.irregularity, band_hz=band, point_m=point, beam_modes=model.beam_modes)
     if args.json:
         print(json.dumps({"params": model.params.name, "suspension": model.suspension, "track": model.track,
                           "bogies": model.bogies, "irregularity": args.irregularity, **st.as_json()}))
