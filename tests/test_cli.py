@@ -377,3 +377,31 @@ def test_debug_after_a_double_dash_is_an_argument():
 
     assert split_debug(["mark", "S", "--debug"]) == (["mark", "S"], True)
     assert split_debug(["mark", "S", "--", "--debug"]) == (["mark", "S", "--", "--debug"], False)
+
+
+def test_every_command_module_registers_the_help_the_dispatcher_lists():
+    # `carbody --help` lists COMMANDS without importing the modules: each module's own help must
+    # be the one listed, and every command a module registers must be in the list.
+    from processing.cli import ALIASES, COMMANDS, build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    helps = {a.dest: a.help for a in sub._choices_actions}
+    assert set(sub.choices) - set(ALIASES) == set(COMMANDS)
+    assert helps == {name: text for name, (_, text) in COMMANDS.items()}
+    assert [a.dest for a in sub._choices_actions] == list(COMMANDS)
+
+
+@pytest.mark.parametrize("argv", [["--version"], ["--help"], ["analyse", "--help"]])
+def test_start_up_imports_no_command_module_it_does_not_run(argv):
+    # The start-up cost is what is imported: --version and --help import no command module and
+    # not numpy; a command's --help imports that command's module only.
+    import sys
+
+    code = ("import sys\nfrom processing.cli import main\ntry:\n    main(%r)\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'logger', 'gps', 'processing')))" % argv)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    loaded = set(eval(out.stdout.strip().splitlines()[-1]))
+    assert "numpy" not in loaded
+    commands = {m for m in loaded if m.startswith("processing.cli.") or m in ("logger.cli", "logger.info_cli", "logger.check", "gps.cli")}
+    assert commands == ({"processing.cli.analyse", "processing.cli.common"} if argv[0] == "analyse" else set())

@@ -59,35 +59,70 @@ def live_view_factory(options, cfg):
     return LiveView.create(options, cfg)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: Every top-level command, in the order of ``carbody --help``: the module that registers it and
+#: its one-line help. A module is imported only when one of its commands runs, so ``carbody
+#: --help`` and ``--version`` import none of them (start-up; tests/test_cli.py checks that each
+#: module registers its commands with the help written here).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "record": ("logger.cli", "record a session (simulated train, NI-DAQmx, or NI gRPC)"),
+    "mark": ("logger.cli", "mark a moment in a running recording (from another terminal)"),
+    "info": ("logger.info_cli", "what a part or session contains"),
+    "sim-daq": ("logger.daq_cli", "run a fake NI-DAQmx gRPC Device Server (cDAQ-9171 + NI 9233) on 127.0.0.1"),
+    "devices": ("logger.daq_cli", "list NI-DAQmx devices and modules, and serial ports"),
+    "check": ("logger.check", "pre-run check of the chain (DAQ, signal, GPS, disk, clock, sleep); no session"),
+    "gps": ("gps.cli", "GPS receiver: live view of a port, or parse an NMEA capture file"),
+    "analyse": ("processing.cli.analyse", "sequences, r.m.s., spectra, peaks, comfort per speed bin"),
+    "report": ("processing.cli.analyse", "one self-contained HTML report of one or more sessions"),
+    "import": ("logger.import_cli", "make a carbody session from another logger's acceleration file and an NMEA capture"),
+    "model": ("processing.cli.model", "vertical vehicle model: eigen, frf, psd, rms, bars-study, accelerance, fit"),
+    "replay": ("processing.cli.replay", "replay a recording in Rerun (map, speed, acceleration, sequences, spectrogram)"),
+    "export": ("processing.cli.export", "a session's samples with time, speed and flags as CSV or MATLAB .mat"),
+    "demo": ("processing.cli.demo", "record a simulated run (--fast), analyse it, print the summary"),
+    "lab": ("processing.cli.lab", "lab demonstrator: stepped-sine accelerance of the scale carbody (thesis 8.3)"),
+    "campaign": ("processing.cli.campaign", "many sessions analysed as one: Parquet datasets, comparisons (Dask)"),
+}
+ALIASES = {"analyze": "analyse"}
+
+
+def _register(module_name: str, sub) -> None:
+    import importlib
+
+    module = importlib.import_module(module_name)
+    if module_name == "logger.cli":  # the model's waveform and the live view are injected (logger never imports processing)
+        module.register(sub, waveform_factory=model_waveform_factory, live_view_factory=live_view_factory)
+    elif module_name == "processing.cli.demo":
+        module.register(sub, main, waveform_factory=model_waveform_factory)
+    else:
+        module.register(sub)
+
+
+def build_parser(command: str | None = "*") -> argparse.ArgumentParser:
+    """The program's parser. ``command``: the command about to run (its module is registered,
+    every other command is listed with its help only); ``"*"``: every command registered."""
     parser = CarbodyArgumentParser(prog="carbody", description="On-train logger and spectral analyser of vertical carbody acceleration.")
     parser.add_argument("--debug", action="store_true", help="verbose logging; show tracebacks of internal errors")
     parser.add_argument("--version", action="version", version=f"carbody {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    from gps import cli as gps_cli
-    from logger import cli as logger_cli
-    from logger import check as check_cli
-    from logger import daq_cli, import_cli, info_cli
-
-    from processing.cli import analyse as analyse_cli
-    from processing.cli import campaign, demo, export, replay
-    from processing.cli import lab as lab_cli
-    from processing.cli import model as model_cli
-
-    logger_cli.register(sub, waveform_factory=model_waveform_factory, live_view_factory=live_view_factory)
-    info_cli.register(sub)
-    daq_cli.register(sub)
-    check_cli.register(sub)
-    gps_cli.register(sub)
-    analyse_cli.register(sub)
-    import_cli.register(sub)
-    model_cli.register(sub)
-    replay.register(sub)
-    export.register(sub)
-    demo.register(sub, main, waveform_factory=model_waveform_factory)
-    lab_cli.register(sub)
-    campaign.register(sub)
+    command = ALIASES.get(command, command) if command else command
+    modules = dict.fromkeys(m for name, (m, _) in COMMANDS.items() if command == "*" or name == command)
+    for module_name in modules:
+        _register(module_name, sub)
+    # The others as entries of `carbody --help` only, in COMMANDS' order (argparse lists them
+    # in the order added, so the list is rebuilt in that order).
+    registered = dict(sub._name_parser_map)
+    actions = {a.dest: a for a in sub._choices_actions}
+    sub._choices_actions.clear()
+    for name, (_, text) in COMMANDS.items():
+        if name in actions:
+            sub._choices_actions.append(actions[name])
+        elif name not in registered:
+            sub.add_parser(name, help=text, add_help=False)
     return parser
+
+
+def _command_word(argv: list[str]) -> str | None:
+    """The command of a command line (its first word that is not an option), or None."""
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 class _Formatter(logging.Formatter):
@@ -159,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"carbody {version()}")
         return EXIT_OK
     try:
-        parser = build_parser()
+        parser = build_parser(_command_word(argv))
         args = parser.parse_args(argv)
         args.debug = debug
         return int(args.func(args) or 0)

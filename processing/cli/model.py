@@ -115,7 +115,7 @@ def add_model_commands(parser: argparse.ArgumentParser) -> None:
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``carbody model`` to the program's sub-parsers."""
-    p = subparsers.add_parser("model", help="vertical vehicle model: eigen, frf, psd, rms, bars-study")
+    p = subparsers.add_parser("model", help="vertical vehicle model: eigen, frf, psd, rms, bars-study, accelerance, fit")
     add_model_commands(p)
     return p
 
