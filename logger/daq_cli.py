@@ -25,10 +25,14 @@ def register(subparsers) -> None:
     p.add_argument("--rate-drift-ppm", type=float, default=0.0, metavar="PPM",
                    help="sample clock error against the host clock (default 0)")
     p.add_argument("--seed", type=int, default=1, help="seed of the deterministic waveform (default 1)")
-    p.add_argument("--inject", action="append", default=[], metavar="CODE:SAMPLE_INDEX",
+    p.add_argument("--inject", action="append", default=[], metavar="CODE:SAMPLE_INDEX[:SECONDS]",
                    help="the acquisition fails with DAQmx error CODE when the clock reaches SAMPLE_INDEX "
                         "(repeatable; write --inject=-88705:4000 or --inject 88705:4000, DAQmx errors being "
-                        "negative; -200279 is a real buffer overwrite)")
+                        "negative; -200279 is a real buffer overwrite; a removal code -201003, -88705, -88709 or "
+                        "-50405 takes the device out of the system for SECONDS, default 2, as a re-enumeration does)")
+    p.add_argument("--freeze-at", action="append", default=[], metavar="SAMPLE:SECONDS",
+                   help="once SAMPLE samples were served, stop answering every call for SECONDS (like a "
+                        "SIGSTOPped server; the device's clock runs on)")
     p.add_argument("--dead-channel", action="append", default=[], type=int, metavar="N",
                    help="input aiN carries only the module's noise floor (sensor cable off; repeatable)")
     p.add_argument("--settling-tau-s", type=float, default=None, metavar="S",
@@ -71,6 +75,7 @@ def cmd_sim_daq(args) -> int:
         raise ConfigError(f"sim-daq --listen-port {args.listen_port}: not a TCP port")
     pairs = [("inject", v) for v in args.inject] + [("inject", f"-200361:{v}") for v in args.error]
     pairs += [("stall", v) for v in args.stall] + [("unplug", v) for v in args.unplug]
+    pairs += [("freeze-at", v) for v in args.freeze_at]
     pairs += [("dead-channel", str(v)) for v in args.dead_channel]
     opts = fake_options(pairs)
     server = FakeDaqServer(args.listen_port, rate_drift_ppm=args.rate_drift_ppm, seed=args.seed,

@@ -7,7 +7,7 @@ not import each other (the fake takes nidaqmx's stubs from :func:`logger.nidaq.g
 
 ``sim://`` options, as a query string (the same as ``carbody sim-daq``'s)::
 
-    sim://?inject=-88705:4000&inject=-200361:9000&dead-channel=1&seed=3&unplug=6000:2&stall=2000:1.5
+    sim://?inject=-88705:4000&inject=-200361:9000&dead-channel=1&seed=3&unplug=6000:2&stall=2000:1.5&freeze-at=8000:6
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ SIM_PREFIX = "sim://"
 
 def fake_options(pairs: list[tuple[str, str]], *, buffer_seconds: float = 10.0) -> dict:
     """``[("inject", "-88705:4000"), ("dead-channel", "1"), …]`` → FakeDaqServer keyword arguments."""
-    from .sim_daq import INJECTABLE_CODES, Stall, Unplug, inject
+    from .sim_daq import INJECTABLE_CODES, Freeze, Stall, Unplug, inject
 
     faults: list = []
     dead: list[int] = []
@@ -31,20 +31,22 @@ def fake_options(pairs: list[tuple[str, str]], *, buffer_seconds: float = 10.0) 
         key = key.replace("_", "-")
         try:
             if key == "inject":
-                code_s, sep, idx_s = value.partition(":")
+                code_s, sep, rest = value.partition(":")
+                idx_s, sep2, sec_s = rest.partition(":")
                 code, idx = -abs(int(code_s)), int(idx_s)  # DAQmx errors are negative: 88705 = -88705
-                if not sep or idx < 0:
+                seconds = float(sec_s) if sep2 else None
+                if not sep or idx < 0 or (seconds is not None and not 0 < seconds < 3600):
                     raise ValueError
                 if code not in INJECTABLE_CODES:
                     raise ConfigError(f"fault option inject={value!r}: code {code} is not injectable "
                                       f"(one of {', '.join(str(c) for c in INJECTABLE_CODES)})")
-                faults.append(inject(code, idx, buffer_seconds_hint=buffer_seconds))
-            elif key in ("stall", "unplug"):
+                faults.append(inject(code, idx, buffer_seconds_hint=buffer_seconds, seconds=seconds))
+            elif key in ("stall", "unplug", "freeze-at"):
                 idx_s, sep, sec_s = value.partition(":")
                 idx, sec = int(idx_s), float(sec_s)
-                if not sep or idx < 0 or not sec > 0:
+                if not sep or idx < 0 or not 0 < sec < 3600:
                     raise ValueError
-                faults.append((Stall if key == "stall" else Unplug)(idx, sec))
+                faults.append({"stall": Stall, "unplug": Unplug, "freeze-at": Freeze}[key](idx, sec))
             elif key == "dead-channel":
                 k = int(value)
                 if not 0 <= k < 32:
@@ -57,13 +59,14 @@ def fake_options(pairs: list[tuple[str, str]], *, buffer_seconds: float = 10.0) 
             elif key == "settling-tau-s":
                 kw["settling_tau_s"] = float(value)
             else:
-                raise ConfigError(f"fault option {key!r}: unknown (inject, stall, unplug, dead-channel, seed, "
-                                  "rate-drift-ppm, settling-tau-s)")
+                raise ConfigError(f"fault option {key!r}: unknown (inject, stall, unplug, freeze-at, dead-channel, "
+                                  "seed, rate-drift-ppm, settling-tau-s)")
         except ConfigError:
             raise
         except ValueError:
             raise ConfigError(f"fault option {key}={value!r}: expected "
-                              + ("CODE:INDEX" if key == "inject" else "INDEX:SECONDS" if key in ("stall", "unplug")
+                              + ("CODE:INDEX[:SECONDS]" if key == "inject"
+                                 else "INDEX:SECONDS" if key in ("stall", "unplug", "freeze-at")
                                  else "a number")) from None
     return dict(faults=faults, dead_channels=tuple(dead), **kw)
 

@@ -47,6 +47,7 @@ from .units import G_N  # noqa: E402
 # DAQmx error codes (nidaqmx.error_codes.DAQmxErrors).
 SAMPLES_NO_LONGER_AVAILABLE = -200279  # ring buffer overwritten before it was read: exact GAP
 SAMPLES_NOT_YET_AVAILABLE = -200284  # a read timed out (no data for that long)
+RESOURCE_RESERVED = -50103  # PAL_RESOURCE_RESERVED: another task holds the module
 #: Codes that say the device went away (USB pulled, chassis powered off, network device
 #: unreachable); only the wording of the DEVICE_LOST event depends on it: during acquisition
 #: *every* error but the overwrite goes through the same close–restart path.
@@ -62,17 +63,36 @@ DEVICE_LOST_CODES = frozenset({
 })
 #: The NI 9233's input range (V): |range| × sensitivity must fit (NI 9233 datasheet).
 NI9233_INPUT_V = 5.0
+#: Couplings the NI 9233's inputs offer: AC only (NI 9233 Operating Instructions and Specifications,
+#: "AC coupled"; the driver refuses AI.Coupling = DC with −200077).
+NI9233_COUPLINGS = frozenset({"AC"})
 #: Plausible IEPE accelerometer sensitivities on a carbody, mV/(m/s²): a B&K 4514 is about 10;
 #: 98 is its value in mV/g typed in the wrong unit. Outside: refused unless confirmed.
 PLAUSIBLE_SENSITIVITY_MV_PER_MS2 = (1.0, 50.0)
+
+
+def _rpc_code_name(exc: BaseException) -> str:
+    rpc_code = getattr(exc, "rpc_code", None)  # nidaqmx.errors.RpcError (not a DaqError)
+    return "" if rpc_code is None else str(getattr(rpc_code, "name", rpc_code))
 
 
 def _is_device_lost(exc: BaseException) -> bool:
     """The device went away, or the gRPC server is unreachable (wording of the event only)."""
     if getattr(exc, "error_code", None) in DEVICE_LOST_CODES:
         return True
-    rpc_code = getattr(exc, "rpc_code", None)  # nidaqmx.errors.RpcError (not a DaqError)
-    return rpc_code is not None and getattr(rpc_code, "name", str(rpc_code)) in ("UNAVAILABLE", "CANCELLED")
+    return _rpc_code_name(exc) in ("UNAVAILABLE", "CANCELLED", "DEADLINE_EXCEEDED")
+
+
+def _fault_cause(exc: BaseException) -> str:
+    """The cause written into DEVICE_LOST: what the operator should look at."""
+    name = _rpc_code_name(exc)
+    if name == "DEADLINE_EXCEEDED":
+        return "server not answering"  # a call met its deadline: the server (or network) hangs
+    if name in ("UNAVAILABLE", "CANCELLED"):
+        return "server unreachable"
+    if isinstance(exc, _Silent):
+        return "no samples, watchdog"
+    return "device lost" if _is_device_lost(exc) else "acquisition stopped by the driver"
 
 
 GRPC_PREFIX = "grpc://"
@@ -126,20 +146,103 @@ def session_name_for(device: str, host: str | None = None) -> str:
 
 #: gRPC channel options: the sample stream is ~1.6 MB/s at 4 × 50 kS/s (float64); larger HTTP/2
 #: frames and windows mean fewer frames, window updates and wake-ups per block.
+#: Keepalive: a ping every 5 s while a call is in flight (never on an idle channel:
+#: ``keepalive_permit_without_calls`` 0, and at most gRPC's default 2 pings without data, so a
+#: server with gRPC's default ping policy — 5 min between pings without data, 2 strikes — is not
+#: provoked into a GOAWAY); no answer within 2 s closes the transport and fails the calls in
+#: flight (UNAVAILABLE). Reconnection back-off 0.5–5 s (gRPC's default grows to 120 s): a server
+#: that comes back is reached within seconds. (gRPC core "Keepalive User Guide", doc/keepalive.md;
+#: "Connection Backoff Protocol", doc/connection-backoff.md.)
 CHANNEL_OPTIONS = [("grpc.http2.max_frame_size", 1 << 20), ("grpc.http2.bdp_probe", 1),
-                   ("grpc.max_receive_message_length", 64 << 20)]
+                   ("grpc.max_receive_message_length", 64 << 20),
+                   ("grpc.keepalive_time_ms", 5000), ("grpc.keepalive_timeout_ms", 2000),
+                   ("grpc.keepalive_permit_without_calls", 0),
+                   ("grpc.initial_reconnect_backoff_ms", 500), ("grpc.min_reconnect_backoff_ms", 500),
+                   ("grpc.max_reconnect_backoff_ms", 5000)]
+
+#: Deadline of every unary gRPC call that carries no ``timeout`` of its own (attributes, task
+#: control, create/clear): nidaqmx passes no deadline to its stubs (``_grpc_interpreter._invoke``
+#: calls ``func(request, metadata=...)``), so a server that stops answering would block the
+#: caller for ever. Committing a task on a real chassis takes tens of ms; 3 s is generous.
+RPC_DEADLINE_S = 3.0
+#: A call whose request carries a DAQmx ``timeout`` (ReadAnalogF64, ReadRaw, WriteAnalogF64,
+#: WaitUntilTaskDone, …) gets that timeout plus this margin: the server answers a read that timed
+#: out itself (OK, status −200284, grpc-device ``nidaqmx_service.cpp`` ReadAnalogF64), so only a
+#: server that does not answer at all meets the deadline.
+RPC_DEADLINE_MARGIN_S = 1.5
+#: Deadline cap while stopping (Ctrl-C, SIGTERM, --duration): the last calls (ClearTask) must not
+#: hold the end of a recording.
+STOP_DEADLINE_S = 1.0
+#: How long stop() waits for the reader thread before cutting it loose (a read returns within
+#: one block on a live driver).
+STOP_JOIN_S = 1.0
+#: A DAQmx ``timeout`` of −1 (DAQmx_Val_WaitInfinitely) still gets a deadline: this long.
+INFINITE_TIMEOUT_DEADLINE_S = 60.0
+
+
+def call_deadline_s(request, cap: float | None = None) -> float:
+    """The deadline of a unary call: its request's DAQmx ``timeout`` + margin, else :data:`RPC_DEADLINE_S`."""
+    timeout = None
+    try:
+        if "timeout" in type(request).DESCRIPTOR.fields_by_name:
+            timeout = float(request.timeout)
+    except AttributeError:  # not a protobuf message
+        timeout = None
+    if timeout is None:
+        deadline = RPC_DEADLINE_S
+    elif timeout < 0:
+        deadline = INFINITE_TIMEOUT_DEADLINE_S
+    else:
+        deadline = timeout + RPC_DEADLINE_MARGIN_S
+    return deadline if cap is None else min(deadline, cap)
+
+
+def _deadline_interceptor(conn: "_Connection"):
+    """A gRPC client interceptor giving every unary call nidaqmx makes on ``conn`` a deadline.
+
+    Server-streaming calls (``RegisterEveryNSamplesEvent``, ``RegisterDoneEvent``: they live as
+    long as the task) get none: keepalive covers them. ``conn.cap_s`` (set while stopping) caps
+    every deadline."""
+    import grpc  # noqa: PLC0415
+
+    class Deadlines(grpc.UnaryUnaryClientInterceptor, grpc.UnaryStreamClientInterceptor):
+        def intercept_unary_unary(self, continuation, details, request):
+            if details.timeout is None:
+                details = _CallDetails(details.method, call_deadline_s(request, conn.cap_s), details.metadata,
+                                       details.credentials, details.wait_for_ready, details.compression)
+            return continuation(details, request)
+
+        def intercept_unary_stream(self, continuation, details, request):
+            return continuation(details, request)
+
+    class _CallDetails(grpc.ClientCallDetails):
+        def __init__(self, method, timeout, metadata, credentials, wait_for_ready, compression):
+            self.method = method
+            self.timeout = timeout
+            self.metadata = metadata
+            self.credentials = credentials
+            self.wait_for_ready = wait_for_ready
+            self.compression = compression
+
+    return Deadlines()
 
 
 class _Connection:
-    """A gRPC channel to a device server (or nothing, for the local driver)."""
+    """A gRPC channel to a device server (or nothing, for the local driver).
+
+    :attr:`channel` is the raw channel wrapped in :func:`_deadline_interceptor`: nidaqmx's stubs
+    are built on it, so every call they make has a deadline."""
 
     def __init__(self, address: str):
         self.target = parse_address(address)
         self.channel = None
+        self._raw = None
+        self.cap_s: float | None = None
         if self.target:
             import grpc  # noqa: PLC0415
 
-            self.channel = grpc.insecure_channel(self.target, options=CHANNEL_OPTIONS)
+            self._raw = grpc.insecure_channel(self.target, options=CHANNEL_OPTIONS)
+            self.channel = grpc.intercept_channel(self._raw, _deadline_interceptor(self))
 
     def grpc_options(self, session_name: str = "", behaviour: str = "auto"):
         if self.channel is None:
@@ -158,8 +261,10 @@ class _Connection:
         return nidaqmx.system.System.remote(self.grpc_options())
 
     def close(self) -> None:
-        if self.channel is not None:
-            self.channel.close()
+        """Close the channel: every call still in flight on it ends at once (CANCELLED)."""
+        if self._raw is not None:
+            self._raw.close()
+            self._raw = None
             self.channel = None
 
 
@@ -335,6 +440,7 @@ class NidaqSource:
         self._catch_up = False
         self._silent_for = 0.0
         self._pending_restart: tuple[int, int] | None = None  # (index, host ns) before a restart
+        self._recovering = threading.Event()
 
     # -- contract --
     @property
@@ -389,6 +495,9 @@ class NidaqSource:
                     f"channels[{i}].sensitivity_mv_per_ms2: {s:g} mV/(m/s²) is outside {lo:g}–{hi:g} for an IEPE "
                     f"accelerometer on a carbody — is it in mV/g?{hint} If the chart really says so, set "
                     f"channels[{i}].sensitivity_confirmed = true")
+            if ch.coupling.strip().upper() not in NI9233_COUPLINGS:
+                raise ConfigError(f"channels[{i}].coupling: {ch.coupling!r} is not possible on the NI 9233, which is "
+                                  "AC-coupled only (NI 9233 specifications); set coupling = \"AC\"")
             if ch.range_ms2 < 0:
                 raise ConfigError(f"channels[{i}].range_ms2: must be > 0 (or 0 = derived), got {ch.range_ms2:g}")
             top = self.input_range_ms2(ch) * s * 1e-3
@@ -445,7 +554,7 @@ class NidaqSource:
                               f"({_describe_error(exc)})") from None
         except errors.DaqError as exc:
             self.close()
-            if exc.error_code == -50103:
+            if exc.error_code == RESOURCE_RESERVED:
                 raise ConfigError(f"daq: the module is reserved by another task ({_describe_error(exc)}); "
                                   "close the other program (NI MAX test panel, another recording) or clear its "
                                   "task") from None
@@ -551,7 +660,7 @@ class NidaqSource:
     def _configure_task(self, first: bool = False) -> None:
         """Create, configure and commit the task (at open and after every recovery)."""
         from nidaqmx.constants import (  # noqa: PLC0415
-            AccelSensitivityUnits, AccelUnits, AcquisitionType, ExcitationSource, OverwriteMode, TaskMode)
+            AccelSensitivityUnits, AccelUnits, AcquisitionType, Coupling, ExcitationSource, OverwriteMode, TaskMode)
         from nidaqmx.stream_readers import AnalogMultiChannelReader  # noqa: PLC0415
 
         cfg = self.cfg
@@ -559,7 +668,7 @@ class NidaqSource:
         try:
             for ch in cfg.channels:
                 r = self.input_range_ms2(ch)
-                task.ai_channels.add_ai_accel_chan(
+                chan = task.ai_channels.add_ai_accel_chan(
                     ch.physical_channel, name_to_assign_to_channel=ch.name,
                     min_val=-r, max_val=r,
                     units=AccelUnits.METERS_PER_SECOND_SQUARED,
@@ -569,6 +678,8 @@ class NidaqSource:
                     current_excit_source=ExcitationSource.INTERNAL,
                     current_excit_val=ch.iepe_current_a,
                 )
+                # The coupling recorded is the one the driver was given (and verifies at commit).
+                chan.ai_coupling = Coupling[ch.coupling.strip().upper()]
             rate = cfg.daq.sample_rate_hz
             n = max(1, int(round(rate * self.block_seconds)))
             # The buffer: a whole multiple of the block (DAQmx refuses an every-N interval that
@@ -632,14 +743,37 @@ class NidaqSource:
                                    f"IEPE bias / AC coupling settling after {after}: {settle:g} s",
                                    duration_s=settle, source="nidaq"))
 
-    def stop(self) -> None:
-        """Request → the reader ends at its next block (≤ one block, or ≤ 0.5 s if silent) → close."""
+    def request_stop(self) -> None:
+        """First step of the recorder's stop: the reader ends at its next call (nothing joined)."""
         self._stopping.set()
+        if self._conn is not None:
+            self._conn.cap_s = STOP_DEADLINE_S
+
+    @property
+    def recovering(self) -> bool:
+        """True while the task is being restarted after a fault (no samples can arrive)."""
+        return self._recovering.is_set()
+
+    def stop(self) -> None:
+        """Stop within :data:`STOP_JOIN_S` + :data:`STOP_DEADLINE_S` whatever the driver does.
+
+        The reader ends at its next call (≤ one block on a live driver). A reader still stuck in
+        a call after :data:`STOP_JOIN_S` (a frozen gRPC server) is cut loose: the gRPC channel is
+        closed, which ends its call at once (CANCELLED); on the local driver the (daemon) thread
+        is left to the driver. The task is then cleared with the stop deadline; a task that
+        could not be cleared stays on the server (the next run says so: --take-over)."""
+        self.request_stop()
         t = self._thread
         if t is not None and t is not threading.current_thread():
-            t.join(timeout=30)
+            t.join(timeout=STOP_JOIN_S)
+            if t.is_alive():
+                log.warning("the NI reader did not return within %.1f s (the driver/server does not answer): "
+                            "leaving it", STOP_JOIN_S)
+                if self._conn is not None and self._conn.channel is not None:
+                    self._conn.close()  # ends the call in flight (CANCELLED)
+                    t.join(timeout=0.5)
         self._thread = None
-        self._close_task_quietly()
+        self._close_task_quietly(wait_s=STOP_DEADLINE_S + 0.2)
 
     def close(self) -> None:
         """Stop if running and release everything (task, gRPC channel, an owned in-process server)."""
@@ -680,24 +814,32 @@ class NidaqSource:
             while not self._stopping.is_set():
                 try:
                     self._read_once()
-                except errors.DaqError as exc:
+                    continue
+                except (errors.DaqError, errors.RpcError, _Silent) as exc:
+                    fault: BaseException = exc
+                if self._stopping.is_set():
+                    return
+                if getattr(fault, "error_code", None) == SAMPLES_NO_LONGER_AVAILABLE:
+                    # Errors inside the skip (the device gone meanwhile, a second overwrite the
+                    # skip could not outrun) go to the recovery, never to the outer handler.
+                    again = self._skip_overwritten_or_fault()
+                    if again is None:
+                        continue
+                    fault = again
                     if self._stopping.is_set():
                         return
-                    if exc.error_code == SAMPLES_NO_LONGER_AVAILABLE:
-                        self._skip_overwritten()
-                    elif not self._recover(exc):
-                        return
-                except errors.RpcError as exc:
-                    if self._stopping.is_set() or not self._recover(exc):
-                        return
-                except _Silent as exc:
-                    if self._stopping.is_set() or not self._recover(exc):
-                        return
+                if not self._recover(fault):
+                    return
         except Exception as exc:  # noqa: BLE001 - never let the reader die silently
             if not self._stopping.is_set():
                 log.error("NI reader failed: %s", _describe_error(exc), exc_info=log.isEnabledFor(logging.DEBUG))
                 self._sink(SourceEvent("ERROR", host_time_ns(), f"{_describe_error(exc)}; acquisition stopped",
                                        source="nidaq"))
+
+    def _read_timeout(self, n: int) -> float:
+        """DAQmx timeout of a read of ``n`` samples: its length + ≤ 0.5 s (so stop() and the
+        watchdog are answered). The gRPC deadline adds :data:`RPC_DEADLINE_MARGIN_S` to it."""
+        return min(0.5, self.cfg.daq.watchdog_seconds) + n / self._rate
 
     def _read_once(self) -> None:
         errors = _daq_error_types()
@@ -720,7 +862,7 @@ class NidaqSource:
             blocks = max(1, min(self._max_blocks, self._task.in_stream.avail_samp_per_chan // n))
         # Blocking read with a short timeout so that stop() is answered; consecutive timeouts
         # add up to the watchdog (no data for daq.watchdog_seconds → restart the task).
-        timeout = min(0.5, self.cfg.daq.watchdog_seconds) + n / self._rate
+        timeout = self._read_timeout(n * blocks)
         buf = self._view(n * blocks)
         called = time.monotonic()
         try:
@@ -728,9 +870,15 @@ class NidaqSource:
         except errors.DaqReadError as exc:
             if exc.error_code != SAMPLES_NOT_YET_AVAILABLE:
                 raise
-            got = exc.samps_per_chan_read  # a timed-out read may still have returned samples
+            # A timed-out read returns the samples it did read (the gRPC Device Server answers
+            # OK with status −200284 and samps_per_chan_read, grpc-device nidaqmx_service.cpp
+            # ReadAnalogF64); they are kept. Group-by-channel: channel c's samples start at
+            # c × (samples asked), as nidaqmx's own Task.read slices them (data[:, :samples_read]).
+            got = int(exc.samps_per_chan_read or 0)
             if got:
                 self._emit(buf[:, :got], host_time_ns())
+                self._silent_for = 0.0
+                return
             self._silent_for += timeout
             if self._silent_for >= self.cfg.daq.watchdog_seconds:
                 self._silent_for = 0.0
@@ -757,8 +905,34 @@ class NidaqSource:
             self._index += n
         self._sink(block)
 
+    #: A skip whose own read is overwritten again (the host still too slow) is retried this often
+    #: with fresh counts before the task is restarted.
+    SKIP_ATTEMPTS = 3
+
+    def _skip_overwritten_or_fault(self) -> BaseException | None:
+        """After −200279: skip (:meth:`_skip_overwritten`); None when done, else the error to recover from."""
+        errors = _daq_error_types()
+        fault: BaseException | None = None
+        for _ in range(self.SKIP_ATTEMPTS):
+            if self._stopping.is_set():
+                return None
+            try:
+                self._skip_overwritten()
+                return None
+            except (errors.DaqError, errors.RpcError) as exc:
+                if getattr(exc, "error_code", None) != SAMPLES_NO_LONGER_AVAILABLE:
+                    log.warning("the skip past an overwrite failed: %s", _describe_error(exc))
+                    return exc
+                fault = exc
+                log.warning("the skip past an overwrite was overwritten again: skipping again")
+        return fault
+
     def _skip_overwritten(self) -> None:
-        """After −200279: move the read position past what was overwritten; GAP with the count."""
+        """After −200279: move the read position past what was overwritten; GAP with the count.
+
+        Nothing is counted until the read at the new position worked: a skip that fails (the
+        device gone, overwritten again) leaves the index at the first lost sample, so the
+        recovery's estimated GAP, or the next skip, covers the whole hole once."""
         stream = self._task.in_stream
         total = stream.total_samp_per_chan_acquired
         pos = stream.curr_read_pos
@@ -770,22 +944,27 @@ class NidaqSource:
         resume = -(-(total - size + size // 4) // n) * n
         lost = max(0, resume - pos)
         now = host_time_ns()
+        buf = self._view(n)
+        stream.offset = lost
+        try:
+            self._reader.read_many_sample(buf, n, timeout=self._read_timeout(n))
+        except BaseException:
+            try:
+                stream.offset = 0
+            except Exception as exc:  # noqa: BLE001 - the read's error is the one that matters
+                log.debug("resetting the read offset: %s", _describe_error(exc))
+            raise
         with self._lock:
             first_lost = self._index
             self._index += lost
             self._gaps += 1
             self._lost_exact += lost
-        stream.offset = lost
-        try:
-            buf = self._view(n)
-            self._reader.read_many_sample(buf, n, timeout=10.0)
-        finally:
-            stream.offset = 0
         self._sink(SourceEvent("GAP", now, f"NI-DAQmx buffer overwritten (−200279): {lost} samples per "
                                f"channel lost (exact, sample clock kept running)", sample_index=first_lost,
                                lost_samples=lost, source="nidaq"))
         self._emit(buf, host_time_ns())
         self._catch_up = True
+        stream.offset = 0  # a failure here goes to the recovery; the samples above are kept
 
     def _emit_restart_gap(self, n: int, arrival: int) -> None:
         """First block after the clock restarted: estimate the lost count from host time (under _lock)."""
@@ -803,18 +982,30 @@ class NidaqSource:
                                "channel lost (ESTIMATED from host time, ± a few ms)", sample_index=last_index,
                                lost_samples=lost, source="nidaq"))
 
+    def _modules_text(self) -> str:
+        return ", ".join(dict.fromkeys(ch.physical_channel.partition("/")[0] for ch in self.cfg.channels))
+
     def _recover(self, exc) -> bool:
         """Any driver fault but the overwrite: close, recreate, commit, start — until it works or stop()."""
         errors = _daq_error_types()
+        self._recovering.set()
+        try:
+            return self._recover_loop(exc, errors)
+        finally:
+            self._recovering.clear()
+
+    def _recover_loop(self, exc, errors) -> bool:
         lost_at = host_time_ns()
-        self._close_task_quietly()
         with self._lock:
             self._pending_restart = (self._index, self._clock.time_of(self._index))
-        what = "device lost" if _is_device_lost(exc) else "acquisition stopped by the driver"
+        what = _fault_cause(exc)
         log.warning("%s: %s; restarting the task", what, _describe_error(exc))
+        # The event first: closing the old task may itself wait for a server that hangs.
         self._sink(SourceEvent("DEVICE_LOST", lost_at, f"{_describe_error(exc)} ({what}); restarting the task",
                                sample_index=self._index, source="nidaq"))
+        self._close_task_quietly()
         attempt = 0
+        reserved_said = False
         while not self._stopping.is_set():
             delay = self.retry_backoff_s[min(attempt, len(self.retry_backoff_s) - 1)]
             if delay and self._stopping.wait(delay):
@@ -824,8 +1015,21 @@ class NidaqSource:
                 self._configure_task()
                 self._start_task(first=False)
             except (errors.DaqError, errors.RpcError, ConfigError) as exc2:
-                log.debug("device still gone (attempt %d): %s", attempt, _describe_error(exc2))
                 self._close_task_quietly()
+                if getattr(exc2, "error_code", None) == RESOURCE_RESERVED:
+                    if not reserved_said:
+                        # Not a device still gone: someone else holds the module (NI MAX's test
+                        # panel, another program). Said once per recovery, retried meanwhile.
+                        reserved_said = True
+                        mods = self._modules_text()
+                        text = (f"{mods} is reserved (NI-DAQmx error {RESOURCE_RESERVED}): another task or the MAX "
+                                f"test panel holds {mods}; close it — the recording retries until it is free")
+                        log.warning("%s", text)
+                        self._sink(SourceEvent("WARNING", host_time_ns(), text, source="nidaq"))
+                    else:
+                        log.debug("still reserved (attempt %d)", attempt)
+                    continue
+                log.debug("device still gone (attempt %d): %s", attempt, _describe_error(exc2))
                 continue
             self._sink(SourceEvent("DEVICE_REGAINED", host_time_ns(), f"acquisition restarted after {attempt} "
                                    f"attempt(s), {(host_time_ns() - lost_at) * 1e-9:.1f} s", sample_index=self._index,
@@ -834,14 +1038,29 @@ class NidaqSource:
             return True
         return False
 
-    def _close_task_quietly(self) -> None:
+    def _close_task_quietly(self, wait_s: float | None = None) -> None:
+        """Clear the task; with ``wait_s``, in a helper thread waited for at most that long (a
+        driver that does not answer must not hold a stop)."""
         with self._lock:
             task, self._task = self._task, None
-        if task is not None:
+        if task is None:
+            return
+
+        def close() -> None:
             try:
                 task.close()
             except Exception as exc:  # noqa: BLE001 - closing after a fault may fail again
                 log.debug("closing the task: %s", _describe_error(exc))
+
+        if wait_s is None:
+            close()
+            return
+        helper = threading.Thread(target=close, name="nidaq-close", daemon=True)
+        helper.start()
+        helper.join(wait_s)
+        if helper.is_alive():
+            log.warning("the task %r could not be cleared within %.1f s (left on the driver/server)",
+                        self._session_name or "local", wait_s)
 
 
 class _Silent(Exception):

@@ -64,6 +64,8 @@ def _software_version() -> str:
 SOFTWARE_VERSION = _software_version()
 #: Wall-clock seconds past a recording's planned duration before it gives up waiting for samples.
 STALL_GRACE_S = 30.0
+#: The same, while the acceleration source says it is recovering from a fault (``recovering``).
+RECOVERY_GRACE_S = 0.5
 #: How often (wall seconds) the free disk space is checked during a recording.
 DISK_CHECK_INTERVAL_S = 5.0
 
@@ -470,7 +472,10 @@ class Recorder:
                     break
                 # A device gone for good must not keep a planned recording open forever. (A fast
                 # simulation runs ahead of the wall clock, so this never stops one early.)
-                if limit is not None and time.monotonic() - self._wall_start > duration_s + STALL_GRACE_S:
+                # A source restarting after a fault (its server frozen, the device gone) cannot
+                # deliver the rest in time: --duration ends the run at once, not 30 s later.
+                grace = RECOVERY_GRACE_S if getattr(self.accel, "recovering", False) else STALL_GRACE_S
+                if limit is not None and time.monotonic() - self._wall_start > duration_s + grace:
                     status, failure = "fail", "stalled"
                     reason = f"the planned {duration_s:g} s of samples did not arrive ({self._next_index / self._rate:.1f} s did)"
                     break

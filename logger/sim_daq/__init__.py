@@ -15,9 +15,10 @@ from .catalogue import PRODUCTS, TRAIN_BENCH, Bench, ChassisSpec, Device, Module
 from .channels import CHANNEL_TYPES, VERIFIERS, Channel, channel_type, verifier
 from .errors import INJECTABLE_CODES, DaqmxFailure
 from .physics import Physics, TrainPhysics, default_waveform
-from .server import DriverError, FakeDaqServer, Silence, Stall, Unplug, coerce_9233_rate, coerce_rate, inject
+from .server import (REMOVAL_CODES, REMOVAL_S, DriverError, FailCall, FakeDaqServer, Freeze, Silence, Stall, Unplug,
+                     coerce_9233_rate, coerce_rate, inject)
 
-__all__ = ["Bench", "CHANNEL_TYPES", "Channel", "ChassisSpec", "DaqmxFailure", "Device", "DriverError",
-           "FakeDaqServer", "INJECTABLE_CODES", "ModuleSpec", "PRODUCTS", "Physics", "Silence", "Stall", "TRAIN_BENCH",
+__all__ = ["Bench", "CHANNEL_TYPES", "Channel", "ChassisSpec", "DaqmxFailure", "Device", "DriverError", "FailCall",
+           "FakeDaqServer", "Freeze", "REMOVAL_CODES", "REMOVAL_S", "INJECTABLE_CODES", "ModuleSpec", "PRODUCTS", "Physics", "Silence", "Stall", "TRAIN_BENCH",
            "TrainPhysics", "Unplug", "VERIFIERS", "channel_type", "coerce_9233_rate", "coerce_rate",
            "default_waveform", "inject", "module_spec", "register_product", "verifier"]

@@ -113,11 +113,53 @@ class Silence:
     seconds: float
 
 
-def inject(code: int, at_index: int, *, buffer_seconds_hint: float = 0.0):
-    """``--inject CODE:INDEX`` → the fault that produces it. −200279 is a real overwrite (a stall
-    longer than the buffer), so its GAP count is the server's exact count."""
+@dataclass(frozen=True)
+class Freeze:
+    """Once reads have served device sample ``at_index``, the server stops answering for
+    ``seconds``: every call — those in flight included — gets no answer until then, like a
+    SIGSTOPped server process (``--freeze-at SAMPLE:SECONDS``). The device's clock runs on (the
+    chassis does not stop with the server), so a freeze longer than the buffer overwrites it.
+
+    Deviation: gRPC's own threads still answer keepalive pings (a stopped process does not);
+    ``tests/logger/ni/test_ni_freeze.py`` also SIGSTOPs a real ``carbody sim-daq``."""
+
+    at_index: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class FailCall:
+    """The ``nth`` call (from 1) of RPC ``rpc`` fails with DAQmx error ``code``; with
+    ``removed_s`` > 0 the chassis is gone from then on for that long (as :class:`Unplug`), so
+    every later call touching it fails too. For a fault at an exact point of a recovery path
+    (e.g. the device pulled during the skip past an overwrite)."""
+
+    rpc: str
+    nth: int
+    code: int
+    removed_s: float = 0.0
+
+
+#: Injected codes that mean the device left the system (USB pulled, chassis powered off): a real
+#: one re-enumerates, so the device is absent for a while (:data:`REMOVAL_S` unless given) and a
+#: recovery must wait and retry. −201003 DEV_CANNOT_BE_ACCESSED ("Device is no longer present in
+#: the system"), −88705 ("the device could not be found"), −88709 ("The device has been removed"),
+#: −50405 ("canceled by … a device removal") — NI-DAQmx error texts (nidaqmx error_codes.py).
+REMOVAL_CODES = frozenset({E.DEV_CANNOT_BE_ACCESSED, E.DEVICE_GUID_NOT_FOUND, E.RUNTIME_ABORTED_ROUTING,
+                           E.PAL_TRANSFER_ABORTED})
+#: Seconds a removed device stays absent by default: a USB re-enumeration and driver reload take
+#: seconds (inferred, unconfirmed on a cDAQ-9171).
+REMOVAL_S = 2.0
+
+
+def inject(code: int, at_index: int, *, buffer_seconds_hint: float = 0.0, seconds: float | None = None):
+    """``--inject CODE:INDEX[:SECONDS]`` → the fault that produces it. −200279 is a real overwrite
+    (a stall longer than the buffer), so its GAP count is the server's exact count; a removal
+    code (:data:`REMOVAL_CODES`) takes the device away for ``seconds`` (default :data:`REMOVAL_S`)."""
     if code == E.SAMPLES_NO_LONGER_AVAILABLE:
-        return Stall(at_index, max(1.0, buffer_seconds_hint * 1.5 + 0.5))
+        return Stall(at_index, seconds or max(1.0, buffer_seconds_hint * 1.5 + 0.5))
+    if code in REMOVAL_CODES:
+        return Unplug(at_index, REMOVAL_S if seconds is None else seconds, code)
     return DriverError(at_index, code)
 
 
@@ -223,6 +265,11 @@ class FakeDaqServer(DaqmxService):
         self.skipped: list[tuple[int, int]] = []  # (first device index, n) skipped inside a task
         self.ao_last: dict[str, float] = {}  # physical channel → last value written (lab safety)
         self.extra_rpcs: dict[str, Callable] = {}
+        self._frozen_until_ns = 0
+        self._served_to = 0  # highest device index + 1 any read returned (for Freeze)
+        self._rpc_counts: dict[str, int] = {}
+        self.frozen_calls = 0  # calls that met a frozen server (truth for tests)
+        self.frozen_at_wall_ns = 0  # host time (time.time_ns) the freeze began
         self._last_rate = 2000.0
         self._last_channels: list[Channel] = []
         self._shutting_down = False
@@ -277,8 +324,50 @@ class FakeDaqServer(DaqmxService):
             out[k] = np.clip(data[k], -lim, lim) * c.unit_scale
         return out
 
+    # ---- freezing (a server that stops answering) --------------------------------------------
+    @property
+    def frozen(self) -> bool:
+        return self._now() < self._frozen_until_ns
+
+    def _hold(self, name: str) -> None:
+        with self._lock:
+            now = self._now()
+            for k, f in enumerate(self.faults):
+                if isinstance(f, Freeze) and k not in self._fired and self._served_to > f.at_index:
+                    self._fired.add(k)
+                    self._frozen_until_ns = now + int(f.seconds * 1e9)
+                    self.frozen_at_wall_ns = time.time_ns()
+                    log.info("fake DAQ: server frozen for %.1f s", f.seconds)
+            if now < self._frozen_until_ns:
+                self.frozen_calls += 1
+            while not self._shutting_down and self._now() < self._frozen_until_ns:
+                self._lock.wait(max(0.001, (self._frozen_until_ns - self._now()) * 1e-9))
+
+    def _count_call(self, name: str) -> None:
+        """FailCall faults: the nth call of an RPC fails (after the server checked the task)."""
+        with self._lock:
+            count = self._rpc_counts[name] = self._rpc_counts.get(name, 0) + 1
+            for k, f in enumerate(self.faults):
+                if isinstance(f, FailCall) and k not in self._fired and f.rpc == name and f.nth == count:
+                    self._fired.add(k)
+                    log.info("fake DAQ: call %d of %s fails with %d", count, name, f.code)
+                    if f.removed_s > 0:
+                        self._remove_device(self._now(), f.removed_s, f.code)
+                    raise E.DaqmxFailure(f.code, f"Injected at call {count} of {name}", 0 if "Read" in name else None)
+
     # ---- plumbing ---------------------------------------------------------------------------
     def _impl(self, name):
+        impl = self._impl_of(name)
+        if impl is None or not any(isinstance(f, FailCall) and f.rpc == name for f in self.faults):
+            return impl
+
+        def counted(req, *ctx):
+            self._count_call(name)
+            return impl(req, *ctx)
+
+        return counted
+
+    def _impl_of(self, name):
         if name in self.extra_rpcs:
             fn = self.extra_rpcs[name]
             return lambda req, *ctx: fn(self, req, *ctx)
@@ -354,19 +443,24 @@ class FakeDaqServer(DaqmxService):
                 continue
             if isinstance(f, Unplug):
                 self._fired.add(k)
-                self._unplugged_until_ns = now + int(f.seconds * 1e9)
-                self._unplug_code = f.code
-                self._power_cycle_pending = True
-                for other in self._tasks.values():
-                    if other.running and not other.cleared:
-                        other.dead = f.code
-                self._lock.notify_all()
-                log.info("fake DAQ: device unplugged for %.1f s", f.seconds)
+                self._remove_device(now, f.seconds, f.code)
             elif isinstance(f, DriverError):
                 self._fired.add(k)
                 t.dead = f.code
                 self._lock.notify_all()
                 log.info("fake DAQ: injected DAQmx error %d at sample %d", f.code, f.at_index)
+
+    def _remove_device(self, now: int, seconds: float, code: int) -> None:
+        """The chassis leaves the system for ``seconds`` (absent from System.Devices, every call
+        touching it fails with ``code``, running tasks are dead); back power-cycled."""
+        self._unplugged_until_ns = now + int(seconds * 1e9)
+        self._unplug_code = code
+        self._power_cycle_pending = True
+        for other in self._tasks.values():
+            if other.running and not other.cleared:
+                other.dead = code
+        self._lock.notify_all()
+        log.info("fake DAQ: device removed for %.1f s (%d)", seconds, code)
 
     def _raise_if_dead(self, t: _Task, now: int, read: bool = False) -> None:
         self._check_faults(t, now)
@@ -434,8 +528,10 @@ class FakeDaqServer(DaqmxService):
 
     def _rpc_GetSystemInfoAttributeString(self, req):
         if req.attribute_raw == 0x193B:  # devices
+            # A removed chassis and its modules are absent from the system until it re-enumerates.
+            present = self._device_present()
             return self._pb2.GetSystemInfoAttributeStringResponse(
-                value=", ".join(d.name for d in self.bench.devices))
+                value=", ".join(d.name for d in self.bench.devices if present))
         if req.attribute_raw == 0x1277:  # tasks
             return self._pb2.GetSystemInfoAttributeStringResponse(value=", ".join(self.sessions))
         raise self._unimplemented(f"GetSystemInfoAttributeString(0x{req.attribute_raw:X})")
@@ -817,6 +913,7 @@ class FakeDaqServer(DaqmxService):
         n = int(req.num_samps_per_chan)
         timeout = req.timeout
         deadline = self._now() + (int(timeout * 1e9) if timeout >= 0 else 10**18)
+        status = 0
         with self._lock:
             if not t.running:
                 raise E.DaqmxFailure(E.INVALID_TASK, f"Task Name: {t.name} (not started)", 0)
@@ -826,15 +923,18 @@ class FakeDaqServer(DaqmxService):
             if req.array_size_in_samps < n * len(t.channels):
                 raise E.DaqmxFailure(E.INVALID_ATTRIBUTE_VALUE, "Buffer is too small to fit read data.", 0)
             start = self._next_read_start(t, now)
+            asked = n
             for k, f in enumerate(self.faults):
-                # A host that stops reading (blocked, busy): this read returns only after
-                # ``seconds``, by when the ring may have been overwritten (→ −200279).
-                if (k not in self._fired and isinstance(f, Stall)
-                        and f.at_index < t.index_offset + start + n and t.index_offset + start <= f.at_index + n):
+                # A host that stops reading (blocked, busy): the first read reaching the stall's
+                # index returns only after ``seconds``, by when the ring may have been overwritten
+                # (→ −200279). One stall per read: a second one strikes the next read (e.g. the
+                # read of a skip past the first overwrite).
+                if k not in self._fired and isinstance(f, Stall) and f.at_index < t.index_offset + start + n:
                     self._fired.add(k)
                     until = self._now() + int(f.seconds * 1e9)
                     while self._now() < until and not self._shutting_down:
                         self._lock.wait((until - self._now()) * 1e-9)
+                    break
             while True:
                 if self._shutting_down:
                     raise _ServerGoing()
@@ -849,19 +949,32 @@ class FakeDaqServer(DaqmxService):
                 if acquired >= start + n:
                     break
                 if now >= deadline:
-                    raise E.DaqmxFailure(E.SAMPLES_NOT_YET_AVAILABLE, "", 0)
+                    # The timeout expired: the real server answers OK, with status −200284 and
+                    # the samples read so far (grpc-device generated/nidaqmx/nidaqmx_service.cpp,
+                    # ReadAnalogF64: `if (!status_ok(status) && status !=
+                    # DAQmxErrorSamplesNotYetAvailable) return error; response->set_status(status)`),
+                    # and DAQmx moves the read position past them.
+                    status = E.SAMPLES_NOT_YET_AVAILABLE
+                    asked, n = n, max(0, min(n, acquired - start))
+                    break
                 wake = max(self._time_of(t, start + n), t.next_packet_ns)
                 self._lock.wait(max(0.0005, min((deadline - now) * 1e-9, (wake - now) * 1e-9)))
             if start > t.read_pos:
                 self.skipped.append((t.index_offset + t.read_pos, start - t.read_pos))
             first = t.index_offset + start
             t.read_pos = start + n
-            self.delivered.append((first, n))
+            if n:
+                self.delivered.append((first, n))
+                self._served_to = max(self._served_to, first + n)
             chans = list(t.channels)
             rate = t.rate_hz
-        data = self._scaled(chans, first, n, rate)
-        return self._pb2.ReadAnalogF64Response(read_array=np.ascontiguousarray(data, dtype=np.float64).ravel(),
-                                               samps_per_chan_read=n)
+        # grpc-device resizes read_array to array_size_in_samps (zeros past the data); by channel,
+        # channel c's samples start at c × num_samps_per_chan (what nidaqmx's Task.read slices).
+        out = np.zeros(max(int(req.array_size_in_samps), asked * len(chans)))
+        if n:
+            data = self._scaled(chans, first, n, rate)
+            out[: asked * len(chans)].reshape(len(chans), asked)[:, :n] = data
+        return self._pb2.ReadAnalogF64Response(read_array=out, samps_per_chan_read=n, status=status)
 
     # ---- analog output (dispatched to the physics; the lab adds the AO channel type) ---------
     def _ao_channels(self, t: _Task) -> list[Channel]:
@@ -904,4 +1017,5 @@ class FakeDaqServer(DaqmxService):
         return self._pb2.WriteAnalogScalarF64Response()
 
 
-__all__ = ["DriverError", "FakeDaqServer", "Silence", "Stall", "Unplug", "coerce_9233_rate", "coerce_rate", "inject"]
+__all__ = ["DriverError", "FailCall", "FakeDaqServer", "Freeze", "REMOVAL_CODES", "REMOVAL_S", "Silence", "Stall",
+           "Unplug", "coerce_9233_rate", "coerce_rate", "inject"]

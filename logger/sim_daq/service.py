@@ -15,7 +15,7 @@ Subclasses (the train fake :class:`logger.sim_daq.FakeDaqServer`, the lab bench
 :class:`logger.lab.sim_devices.LabFakeServer`) implement RPC ``Name`` as ``_rpc_Name(request)``
 (unary; a generator ``_rpc_Name(request, context)`` for server streaming), raise
 :class:`~logger.sim_daq.errors.DaqmxFailure` for a driver error, and may override the hooks
-:meth:`DaqmxService._impl`, :meth:`_before_call`, :meth:`_after_call` and :meth:`_on_stop`.
+:meth:`DaqmxService._impl`, :meth:`_hold`, :meth:`_before_call`, :meth:`_after_call` and :meth:`_on_stop`.
 """
 
 from __future__ import annotations
@@ -72,6 +72,10 @@ class DaqmxService:
 
     def _after_call(self) -> None:
         """Called after every implemented RPC, whether it succeeded or failed."""
+
+    def _hold(self, name: str) -> None:
+        """Called before every implemented RPC and again before its answer is sent: a server
+        that has stopped answering (a frozen process) blocks here."""
 
     def _on_stop(self) -> None:
         """Called by :meth:`stop` before the gRPC server stops (wake blocked calls here)."""
@@ -152,12 +156,23 @@ class DaqmxService:
             try:
                 if impl is None:
                     raise self._unimplemented(name)
+                self._hold(name)
+                if not context.is_active():
+                    # A call its client gave up on (deadline, cancel) while the server was not
+                    # answering is not executed: grpc-device's handlers begin with `if
+                    # (context->IsCancelled()) return ::grpc::Status::CANCELLED;` (nidaqmx_service.cpp).
+                    import grpc
+
+                    context.abort(grpc.StatusCode.CANCELLED, "cancelled")
                 self._before_call()
                 try:
-                    return impl(request)
+                    response = impl(request)
                 finally:
                     self._after_call()
+                self._hold(name)  # a call in flight when the server froze is not answered either
+                return response
             except self._ANSWERED as exc:
+                self._hold(name)
                 self._abort(context, exc)
 
         return handler
@@ -168,6 +183,7 @@ class DaqmxService:
             try:
                 if impl is None:
                     raise self._unimplemented(name)
+                self._hold(name)
                 self._before_call()
                 yield from impl(request, context)
             except self._ANSWERED as exc:
