@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import threading
 
@@ -31,6 +30,8 @@ def register(sub) -> None:
     r.add_argument("--label", help="session label (overrides session.label)")
     r.add_argument("--out", required=True, metavar="SESSION", help="session folder to create (refused if it exists)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--confirm-no-interlock", action="store_true",
+                   help="run although lab.amplifier.interlock is empty (no hardware interlock: docs/lab.md)")
     r.set_defaults(func=cmd_lab_run)
     a = lsub.add_parser("analyse", aliases=["analyze"], help="accelerance per frequency, resonance, peak, damping")
     a.add_argument("session", metavar="SESSION")
@@ -62,7 +63,7 @@ def _config(args):
 
 def cmd_lab_run(args) -> int:
     from logger import ConfigError
-    from logger.lab.run import KeyWatcher, LabRun
+    from logger.lab.run import KeyWatcher, LabRun, install_stop_handlers
 
     cfg, raw = _config(args)
     address = args.daq if args.daq is not None else cfg.lab.daq_address
@@ -76,19 +77,14 @@ def cmd_lab_run(args) -> int:
             sys.stderr.write("\r" + line[:120])
             sys.stderr.flush()
     run = LabRun(cfg, args.out, address=address, fast=args.fast, bars=args.bars, config_bytes=raw, stop_event=stop,
-                 status=status)
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+                 status=status, confirm_no_interlock=args.confirm_no_interlock)
+    restore = install_stop_handlers(run, stop)  # SIGINT, SIGTERM; Windows: SIGBREAK and the console closing
     keys = KeyWatcher(stop, run.estop_event).start()
     try:
         closing = run.run()
     finally:
         keys.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore()
     if status is not None:
         sys.stderr.write("\n")
     print(f"{args.out}: {closing['exit_status']} ({closing['reason']}); {closing['steps']} recordings, "

@@ -153,3 +153,22 @@ class DriveSchedule:
         start = np.where(seg_i >= 0, self._starts[np.clip(seg_i, 0, None)], 0)
         v = self.amplitude_v * env * np.sin(2 * np.pi * freq * (k - start) / self.rate_hz)
         return np.clip(v, -self.limit_v, self.limit_v)
+
+    def quiet_end(self, k_min: int, k_max: int) -> int:
+        """Where to end a write ahead of the generation: the end ``e`` in ``[k_min, k_max]`` whose
+        last sample ``e − 1`` is the one nearest a zero crossing of the drive (the latest such).
+
+        A non-regenerative generation that runs out of samples holds its last value (NI-DAQmx
+        Help, "Regeneration"; error −200290): a host that stalls longer than its lead then leaves
+        this value on the amplifier. Ending every write next to a zero crossing makes it
+        ≤ amplitude × sin(π f / rate) (6.3 mV for 0.1 V at 20 Hz and 1 kS/s) instead of up to the
+        amplitude. ``k_max`` when no crossing lies in the window."""
+        if k_max <= k_min:
+            return k_max
+        lo = max(0, k_min - 1)
+        x = self.samples(lo, k_max + 1 - lo)  # x[j] is sample lo + j, up to sample k_max
+        a, b = x[:-1], x[1:]
+        quiet = (a == 0) | ((np.sign(a) != np.sign(b)) & (np.abs(a) <= np.abs(b)))
+        j0 = k_min - 1 - lo
+        hits = np.nonzero(quiet[j0:])[0]
+        return k_max if len(hits) == 0 else int(lo + j0 + hits[-1] + 1)

@@ -58,6 +58,128 @@ class LabError(LoggerError):
     """The lab run could not start (refused) or failed."""
 
 
+#: Every lab task's name: this prefix, the run's session id, its role (accel, force, ao, zero).
+#: Named per run so that a restart can find and clear a crashed run's tasks on an NI gRPC Device
+#: Server, where sessions persist until cleared (grpc-device ``session_repository.cpp``).
+TASK_PREFIX = "carbody-lab-"
+#: The run keeps the names of its tasks in ``.carbody-lab-<session id>.tasks.json`` beside its
+#: session folder, touched every ``flush_seconds``; a file untouched this long is a crashed run's.
+REGISTRY_STALE_S = 10.0
+REGISTRY_GLOB = ".carbody-lab-*.tasks.json"
+#: Windows gives a console process about 5 s after CTRL_CLOSE_EVENT before it ends it (Microsoft,
+#: "HandlerRoutine callback function"): the handler waits this long for the output to be at 0 V.
+CONSOLE_CLOSE_WAIT_S = 4.5
+#: CTRL_CLOSE_EVENT, CTRL_LOGOFF_EVENT, CTRL_SHUTDOWN_EVENT (wincon.h): the console is going away.
+CONSOLE_GOING_EVENTS = (2, 5, 6)
+
+
+def _console_ctrl(run: "LabRun", stop: threading.Event, ctrl_type: int, wait_s: float = CONSOLE_CLOSE_WAIT_S) -> bool:
+    """A Windows console control event (the window closed, log-off, shut-down): emergency stop,
+    then hold the process until the output is at 0 V (or ``wait_s``). Ctrl-C / Ctrl-Break
+    (0, 1) are left to Python's SIGINT / SIGBREAK handlers (returns False)."""
+    if ctrl_type not in CONSOLE_GOING_EVENTS:
+        return False
+    run.estop_event.set()
+    stop.set()
+    run.output_safe.wait(wait_s)
+    return True
+
+
+def install_stop_handlers(run: "LabRun", stop: threading.Event) -> Callable[[], None]:
+    """SIGINT and SIGTERM set ``stop`` (the drive ramps down); on Windows also SIGBREAK
+    (Ctrl-Break) and the console's close / log-off / shut-down events, which end the process a
+    few seconds later whatever it does (``SetConsoleCtrlHandler``). Returns the undo function."""
+    import signal
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    sigs = [signal.SIGINT, signal.SIGTERM]
+    if sys.platform == "win32":
+        sigs.append(signal.SIGBREAK)  # type: ignore[attr-defined]
+    old = {s: signal.signal(s, on_signal) for s in sigs}
+    undo_console = None
+    if sys.platform == "win32":  # pragma: no cover - CI is Linux; tests/lab/test_lab_safety.py runs it on Windows
+        import ctypes
+
+        routine = ctypes.WINFUNCTYPE(ctypes.c_int, ctypes.c_uint)(lambda t: int(_console_ctrl(run, stop, int(t))))
+        kernel32 = ctypes.windll.kernel32  # type: ignore[attr-defined]
+        if kernel32.SetConsoleCtrlHandler(routine, True):
+            def undo_console():
+                kernel32.SetConsoleCtrlHandler(routine, False)
+        run._console_routine = routine  # keep the callback alive as long as the run
+
+    def restore() -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if undo_console is not None:
+            undo_console()
+
+    return restore
+
+
+class _Housekeeper:
+    """Everything slow the drive's thread must not wait for: the fsync of the part (a disk can
+    stall for seconds), the status line (a paused console blocks its writer), closing a rotated
+    part, and the heartbeat of the run's task registry. One thread; requests coalesce."""
+
+    def __init__(self, run: "LabRun"):
+        self.run = run
+        self._cv = threading.Condition()
+        self._sync = None
+        self._status: str | None = None
+        self._close: list = []
+        self._done = False
+        self.fsyncs = 0
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._main, name="lab-housekeeping", daemon=True)
+        self._thread.start()
+
+    def request(self, part, status: str | None = None) -> None:
+        with self._cv:
+            self._sync = part
+            if status is not None:
+                self._status = status
+            self._cv.notify()
+
+    def close_later(self, part, closing: dict) -> None:
+        with self._cv:
+            self._close.append((part, closing))
+            self._cv.notify()
+
+    def _main(self) -> None:
+        while True:
+            with self._cv:
+                while not (self._done or self._sync or self._status or self._close):
+                    self._cv.wait()
+                part, self._sync = self._sync, None
+                status, self._status = self._status, None
+                close, self._close = self._close, []
+                done = self._done
+            try:
+                for old, closing in close:
+                    old.close(closing)
+                if part is not None:
+                    with self.run._part_lock:  # the part is not closed under us
+                        if not part._file.closed:
+                            os.fsync(part._file.fileno())
+                            self.fsyncs += 1
+                self.run._touch_registry()
+                if status is not None and self.run.status is not None:
+                    self.run.status(status)
+            except Exception as exc:  # noqa: BLE001 - said once the drive is safe
+                self.error = self.error or exc
+                log.warning("lab housekeeping: %s", exc)
+            if done:
+                return
+
+    def stop(self) -> None:
+        with self._cv:
+            self._done = True
+            self._cv.notify()
+        self._thread.join(timeout=30)
+
+
 def schedule_for(cfg: LabConfig) -> DriveSchedule:
     p, ex = cfg.lab.plan, cfg.lab.excitation
     return DriveSchedule(parse_freqs(p.freqs), rate_hz=ex.rate_hz, amplitude_v=ex.amplitude_v, limit_v=ex.limit_v,
@@ -72,7 +194,8 @@ class LabRun:
 
     def __init__(self, cfg: LabConfig, out: str | Path, *, address: str = "", fast: bool = False, bars: bool = False,
                  config_bytes: bytes = b"", stop_event: threading.Event | None = None,
-                 status: Callable[[str], None] | None = None, sim_faults=(), sim_hardware=None):
+                 status: Callable[[str], None] | None = None, sim_faults=(), sim_hardware=None,
+                 confirm_no_interlock: bool = False, registry_dir: str | Path | None = None):
         self.cfg = cfg
         self.out = Path(out)
         self.address = address if address != "local" else ""
@@ -101,6 +224,20 @@ class LabRun:
         self.ao_phys = cfg.lab.excitation.physical_channel
         self.speedup = 1.0
         self._generated_cache = 0  # AO samples generated, as last read
+        #: ``lab.amplifier.interlock`` is empty: run anyway only when the operator confirmed it
+        #: (``carbody lab run --confirm-no-interlock``); a simulated bench needs no confirmation.
+        self.confirm_no_interlock = confirm_no_interlock
+        #: Set once the output is at 0 V for good (or the run gave up): a console-close handler waits for it.
+        self.output_safe = threading.Event()
+        self.registry_dir = Path(registry_dir) if registry_dir is not None else (self.out.parent if str(self.out.parent) else Path("."))
+        self.registry_path = self.registry_dir / f".carbody-lab-{self.session_id}.tasks.json"
+        self.task_names: list[str] = []
+        self._part_lock = threading.RLock()
+        self._housekeeper: _Housekeeper | None = None
+        self._notes: list[tuple[str, str]] = []  # events said before the part exists
+        self._all_simulated = False
+        self._zeroed_at_start = False
+        self.quiet_held_v: list[float] = []  # |last written sample| of each write ahead (truth for tests)
 
     # ---------------------------------------------------------------- connection and checks
     def _connect(self) -> None:
@@ -124,14 +261,81 @@ class LabRun:
             self._channel = grpc.insecure_channel(target)
             self._target = target
 
-    def _opts(self):
+    def _opts(self, name: str = ""):
         if self._channel is None:
             return None
-        return self._nd.GrpcSessionOptions(self._channel, f"carbody-lab-{uuid.uuid4().hex[:10]}")
+        return self._nd.GrpcSessionOptions(self._channel, name)
 
-    def _task(self):
-        opts = self._opts()
-        return self._nd.Task(opts.session_name, grpc_options=opts) if opts is not None else self._nd.Task()
+    def _task(self, role: str):
+        """A task named ``carbody-lab-<session id>-<role>`` (local driver and gRPC alike), listed in
+        the run's registry before it is created so that a crash leaves its name behind."""
+        name = f"{TASK_PREFIX}{self.session_id}-{role}"
+        if name not in self.task_names:
+            self.task_names.append(name)
+            self._write_registry()
+        opts = self._opts(name)
+        return self._nd.Task(name, grpc_options=opts) if opts is not None else self._nd.Task(name)
+
+    # ---------------------------------------------------------------- the task registry
+    def _write_registry(self) -> None:
+        # The local driver clears a dead process's tasks itself; the in-process fake dies with us.
+        if self._channel is None or self._sim is not None:
+            return
+        try:
+            self.registry_dir.mkdir(parents=True, exist_ok=True)
+            tmp = self.registry_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps({"session_id": self.session_id, "target": self._target,
+                                       "host": socket.gethostname(), "tasks": self.task_names}))
+            os.replace(tmp, self.registry_path)
+        except OSError as exc:
+            log.warning("cannot write the lab task registry %s: %s", self.registry_path, exc)
+
+    def _touch_registry(self) -> None:
+        if self._channel is not None and self._sim is None and self.registry_path.exists():
+            os.utime(self.registry_path)
+
+    def _remove_registry(self) -> None:
+        try:
+            self.registry_path.unlink()
+        except OSError:
+            pass
+
+    def clear_leftover_tasks(self) -> list[str]:
+        """Clear the tasks a crashed lab run left on this gRPC server (its registry beside the
+        session folders untouched for :data:`REGISTRY_STALE_S`): a task left running keeps the
+        NI 9263 reserved (−50103) and its output where it stopped. Returns the names cleared."""
+        if self._channel is None:
+            return []
+        from nidaqmx.grpc_session_options import SessionInitializationBehavior as B
+
+        cleared = []
+        for path in sorted(self.registry_dir.glob(REGISTRY_GLOB)):
+            if path == self.registry_path:
+                continue
+            try:
+                age = time.time() - path.stat().st_mtime
+                info = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            if age < REGISTRY_STALE_S or info.get("target") != self._target:
+                continue  # a live run (or another server's)
+            for name in info.get("tasks", []):
+                if not str(name).startswith(TASK_PREFIX):
+                    continue
+                try:
+                    opts = self._nd.GrpcSessionOptions(self._channel, name, initialization_behavior=B.ATTACH_TO_SERVER_SESSION)
+                    self._nd.Task(name, grpc_options=opts).close()
+                    cleared.append(name)
+                except (self._nd.errors.DaqError, self._nd.errors.RpcError) as exc:
+                    log.debug("leftover task %s: %s", name, _one_line(exc))  # already gone
+            try:
+                path.unlink()
+            except OSError:
+                pass
+            if cleared:
+                self._notes.append(("WARNING", f"cleared {len(cleared)} task(s) left on the server by the crashed lab run "
+                                               f"{info.get('session_id', '?')}: {', '.join(cleared)}"))
+        return cleared
 
     def _device(self, name: str):
         return self._nd.system.Device(name, grpc_options=self._opts())
@@ -167,6 +371,7 @@ class LabRun:
                 raise ConfigError(f"lab: {dev} is a {product or 'unknown module'}, the configuration expects an {model}")
             if phys not in chans:
                 raise ConfigError(f"lab: {phys} does not exist (the {product} {dev} has {', '.join(chans) or 'none'})")
+        self._all_simulated = bool(simulated) and all(simulated)
         if self.fast and not all(simulated):
             raise ConfigError("lab run: --fast applies only to the simulated bench (a device here is not simulated)")
         return found
@@ -177,7 +382,7 @@ class LabRun:
         c = nd.constants
         lab = self.cfg.lab
         buf_s = 300.0 if self.fast else 20.0  # device seconds the host may fall behind on the inputs
-        acc = self._task()
+        acc = self._task("accel")
         self.tasks["accel"] = acc
         for ch in lab.accel.channels:
             acc.ai_channels.add_ai_accel_chan(
@@ -191,7 +396,7 @@ class LabRun:
         if abs(self.accel_rate - lab.accel.sample_rate_hz) > 1e-6 * self.accel_rate:
             raise ConfigError(f"lab.accel.sample_rate_hz: asked {lab.accel.sample_rate_hz:g}, the NI 9234 runs at {self.accel_rate:g}")
         f = lab.force
-        frc = self._task()
+        frc = self._task("force")
         self.tasks["force"] = frc
         chan = frc.ai_channels.add_ai_force_bridge_two_point_lin_chan(
             f.physical_channel, name_to_assign_to_channel=f.name, min_val=-f.range_n, max_val=f.range_n,
@@ -216,7 +421,7 @@ class LabRun:
         for t in (acc, frc):
             t.triggers.start_trigger.cfg_dig_edge_start_trig(f"/{lab.chassis}/ao/StartTrigger")
         ex = lab.excitation
-        ao = self._task()
+        ao = self._task("ao")
         self.tasks["ao"] = ao
         ao.ao_channels.add_ao_voltage_chan(ex.physical_channel, name_to_assign_to_channel=ex.name,
                                            min_val=-ex.limit_v, max_val=ex.limit_v)
@@ -275,7 +480,9 @@ class LabRun:
             "amplifier_interlock": lab.amplifier.interlock, "start_trigger": f"/{lab.chassis}/ao/StartTrigger",
             "time_base": "t0 (host time when the AO start returned) + index / rate" + (
                 "; --fast: simulated device clock" if self.fast else ""),
-            "devices": json.dumps(devices)}
+            "devices": json.dumps(devices),
+            "output_zeroed_at_start": str(self._zeroed_at_start).lower(),
+            "task_names": ",".join(self.task_names)}
         if self._sim is not None:
             header[fmt.META_SIMULATION] = self._sim.hw.params.describe()
         return header
@@ -327,6 +534,42 @@ class LabRun:
         if free < need:
             raise ConfigError(f"{probe}: not enough free disk: {free / 1e6:.0f} MB free, {need / 1e6:.0f} MB needed")
 
+    def _check_interlock(self) -> None:
+        """An empty ``lab.amplifier.interlock`` refuses a run on real hardware unless the operator
+        confirmed it (``confirm_no_interlock``): without a hardware interlock nothing stops the
+        shaker when the host or its USB link dies (the cDAQ-9174 has no watchdog; docs/lab.md)."""
+        if self.cfg.lab.amplifier.interlock.strip() or self.confirm_no_interlock:
+            return
+        if self._sim is not None or self._all_simulated:
+            return
+        raise ConfigError("lab.amplifier.interlock: empty — describe the amplifier's hardware interlock (emergency "
+                          "stop, heartbeat relay: docs/lab.md) or run with --confirm-no-interlock")
+
+    def _zero_before_start(self) -> None:
+        """0 V on the output before anything else (offset nulling included): a value left by a
+        crashed run would otherwise stay on the amplifier through the calibrations."""
+        try:
+            self._on_demand_zero()
+        except self._nd.errors.DaqError as exc:
+            if getattr(exc, "error_code", 0) == -50103:
+                raise ConfigError(f"lab: {self.ao_phys} is reserved by another task (NI-DAQmx error -50103): another "
+                                  "lab run, NI MAX's test panel, or a crashed run's task on the server (cleared "
+                                  f"automatically once its registry is {REGISTRY_STALE_S:g} s old)") from None
+            raise
+        self.output_zeroed = False  # the end has to zero it again
+        self.output_safe.clear()
+        self._zeroed_at_start = True
+
+    def _zero_quietly(self) -> None:
+        # Only once the output channel was checked and zeroed at the start: a refusal of the
+        # configuration itself (a wrong channel) must not write anywhere.
+        if not self._zeroed_at_start:
+            return
+        try:
+            self._on_demand_zero()
+        except Exception as exc:  # noqa: BLE001 - a refusal's own cause (device absent) may repeat
+            log.debug("zeroing after a refusal: %s", _one_line(exc))
+
     def run(self) -> dict[str, str]:
         """Refuse (ConfigError) or run the whole plan; returns the closing record."""
         self.preflight()
@@ -338,9 +581,16 @@ class LabRun:
 
                 self.speedup = FAST_SPEEDUP
             self.devices = self.check_devices()
+            self._check_interlock()
+            self.clear_leftover_tasks()
+            self._zero_before_start()
             self._configure()
         except BaseException as exc:
             self._close_all()
+            self._zero_quietly()  # after every end, a refusal too (nothing was driven: a no-op)
+            self._remove_registry()
+            self.output_safe.set()
+            self._shutdown()
             errors = self._nd.errors if self._nd is not None else None
             if errors is not None and isinstance(exc, (errors.DaqError, errors.RpcError)):
                 raise ConfigError(f"lab: {_one_line(exc)}") from None
@@ -350,6 +600,9 @@ class LabRun:
         self._open_part()
         self._event("START", f"lab session {self.session_id}: {len(self.schedule.steps)} recordings, "
                              f"{self.schedule.duration_s:.0f} s of drive", t_ns=host_time_ns())
+        for kind, message in self._notes:
+            self._event(kind, message, t_ns=host_time_ns())
+        self._housekeeper = _Housekeeper(self)
         status, reason = "success", "plan completed"
         try:
             reason2 = self._loop()
@@ -368,6 +621,8 @@ class LabRun:
             self._safe_stop(reason)
         finally:
             self._close_all()
+            if self._housekeeper is not None:
+                self._housekeeper.stop()
         if not self.output_zeroed:
             status = "fail"
             reason += "; OUTPUT NOT CONFIRMED AT 0 V: switch the amplifier off"
@@ -408,25 +663,38 @@ class LabRun:
                             sample_index=s.start, tag=f"f={s.frequency_hz:g}Hz r={s.repeat}")
                 self.counts["steps"] += 1
                 next_step += 1
-            if target > self.k_written:
-                data = sched.samples(self.k_written, target - self.k_written)
-                writer.write_many_sample(data)
-                self._write_excitation(self.k_written, data)
-                self.k_written = target
+            self._write_ahead(generated, target)
             self._read_inputs()
             if generated >= sched.end + 2 and self._inputs_caught_up(sched.end):
                 break
             wall = time.monotonic()
             if wall - last_flush >= flush_s:
-                self.part.sync()
+                # The chunk goes to the OS here; its fsync, the status line and the registry's
+                # heartbeat on the housekeeping thread (a stalled disk or console must not
+                # starve the drive: the lead is only 0.5 s).
+                self.part.flush()
                 last_flush = wall
-                if self.status:
-                    self.status(f"{generated / self.ao_rate:7.1f} / {sched.duration_s:.0f} s drive, "
-                                f"step {next_step}/{len(steps)}")
+                self._housekeeper.request(self.part, f"{generated / self.ao_rate:7.1f} / {sched.duration_s:.0f} s "
+                                                     f"drive, step {next_step}/{len(steps)}")
                 self._maybe_rotate(generated)
             time.sleep(LOOP_S)
         self._zero_and_stop()
         return stop_reason
+
+    def _write_ahead(self, generated: int, target: int) -> None:
+        """Write the drive up to ``target``, ending next to a zero crossing (:meth:`DriveSchedule.quiet_end`)
+        once at least half a lead is buffered: if the host then stalls past the lead, the
+        generation runs out (−200290) holding ≈ 0 V, not up to the amplitude."""
+        if target <= self.k_written:
+            return
+        end = self.schedule.quiet_end(max(self.k_written + 1, generated + self.lead // 2), target)
+        if end <= self.k_written:
+            return
+        data = self.schedule.samples(self.k_written, end - self.k_written)
+        self.writer.write_many_sample(data)
+        self._write_excitation(self.k_written, data)
+        self.k_written = end
+        self.quiet_held_v.append(abs(float(data[-1])))
 
     def _mark_cut_steps(self, emitted) -> None:
         """A recording already announced whose interval reaches into the ramp down is not a
@@ -469,8 +737,11 @@ class LabRun:
         minutes = self.cfg.lab.recorder.part_minutes
         if generated / self.ao_rate >= (self._part_index + 1) * minutes * 60.0:
             self._event("ROTATION", f"continues in part {self._part_index + 1:04d}")
-            self.part.close(self._closing("continued", "rotation"))
+            old, closing = self.part, self._closing("continued", "rotation")
+            old.flush()
             self._open_part()
+            with self._part_lock:
+                self._housekeeper.close_later(old, closing)  # its summary and fsync off the drive's thread
             self._event("ROTATION", f"continued from part {self._part_index - 1:04d}")
 
     # ---------------------------------------------------------------- stopping safely
@@ -485,7 +756,7 @@ class LabRun:
         self._on_demand_zero()
 
     def _on_demand_zero(self) -> None:
-        t = self._task()
+        t = self._task("zero")
         try:
             t.ao_channels.add_ao_voltage_chan(self.ao_phys, min_val=-self.cfg.lab.excitation.limit_v,
                                               max_val=self.cfg.lab.excitation.limit_v)
@@ -494,6 +765,7 @@ class LabRun:
         finally:
             t.close()
         self.output_zeroed = True
+        self.output_safe.set()
 
     def _safe_stop(self, why: str) -> None:
         """Ramp the drive down from the next unwritten sample, then zero; if the output task or the
@@ -507,12 +779,7 @@ class LabRun:
             while time.monotonic() < deadline:
                 generated = int(ao.out_stream.total_samp_per_chan_generated)
                 self._generated_cache = generated
-                target = min(generated + self.lead, end + self.lead)
-                if target > self.k_written:
-                    data = sched.samples(self.k_written, target - self.k_written)
-                    self.writer.write_many_sample(data)
-                    self._write_excitation(self.k_written, data)
-                    self.k_written = target
+                self._write_ahead(generated, min(generated + self.lead, end + self.lead))
                 try:
                     self._read_inputs()
                 except Exception:  # noqa: BLE001 - the inputs may be what failed; the drive comes first
@@ -589,6 +856,10 @@ class LabRun:
 
     def _finish(self, status: str, reason: str) -> dict[str, str]:
         closing = self._closing(status, reason)
+        self.output_safe.set()
+        if self._housekeeper is not None and self._housekeeper.error is not None:
+            self._safe_event("WARNING", f"housekeeping failed: {self._housekeeper.error}")
+        self._remove_registry()
         try:
             self._event("STOP", f"{status}: {reason}")
             self.part.close(closing)

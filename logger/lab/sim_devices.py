@@ -51,7 +51,7 @@ from ..sim_daq.errors import (ATTRIBUTE_NOT_SUPPORTED, CAN_NOT_PERFORM_OP_WHEN_N
                               SAMPLES_CAN_NOT_YET_BE_WRITTEN, SAMPLES_NO_LONGER_AVAILABLE,
                               SAMPLES_NOT_YET_AVAILABLE, TRIG_LINE_NOT_FOUND_ROUTING)
 from ..sim_daq.errors import DaqmxFailure as _Failure
-from ..sim_daq.service import DaqmxService, ServerGoing, serve_until_signal
+from ..sim_daq.service import DaqmxService, GrpcStatus, ServerGoing, serve_until_signal
 from .bench import THESIS_BENCH, BenchParams, BenchSimulator
 from .config import NI9219_CONVERSION_S, NI9234_RATES_HZ
 
@@ -84,6 +84,16 @@ class ReadFault:
     at_s: float
     task_kind: str = "accel"
     code: int = INPUT_FIFO_OVERFLOW
+
+
+@dataclass(frozen=True)
+class SlowCall:
+    """The ``nth`` call (from 1) of RPC ``rpc`` is answered ``seconds`` late (a network or
+    server hiccup): the host's loop waiting for it stalls while the device clocks run on."""
+
+    rpc: str
+    nth: int
+    seconds: float
 
 
 @dataclass
@@ -126,7 +136,8 @@ class BenchHardware:
     CHASSIS = "cDAQ1"
 
     def __init__(self, *, bars: bool = False, params: BenchParams = THESIS_BENCH, speedup: float = 1.0,
-                 seed: int = 1, state_file: str | Path | None = None, accel_x=(0.5, 0.25, 0.75, 0.0)):
+                 seed: int = 1, state_file: str | Path | None = None, accel_x=(0.5, 0.25, 0.75, 0.0),
+                 reports_simulated: bool = True):
         self.params, self.bars, self.speedup, self.seed = params, bars, float(speedup), seed
         self.modules = {
             "cDAQ1Mod1": _Module("cDAQ1Mod1", "NI 9234", 0x01A9234, ai=tuple(f"cDAQ1Mod1/ai{i}" for i in range(4))),
@@ -158,6 +169,10 @@ class BenchHardware:
         self.ao_max_abs_v = abs(held)
         self.ao_reason = "restored from state file" if held else "power-up"
         self.task_owner: _Task | None = None  # the AO task reserving the channel
+        #: DAQmx_Dev_IsSimulated as the devices report it (False: the bench stands in for real hardware).
+        self.reports_simulated = reports_simulated
+        #: (device time, value held) of every generation that ran out of samples (truth for tests).
+        self.underflows: list[tuple[float, float]] = []
         self._save_state()
 
     # -- device clock --
@@ -223,6 +238,7 @@ class BenchHardware:
         s = self.ao[-1]
         if s.rate > 0 and s.end_t is None and s.t0 + s.written / s.rate < now:
             s.end_t = s.t0 + s.written / s.rate
+            self.underflows.append((s.end_t, float(s.buf[s.written - 1]) if s.written else s.value))
             if self.task_owner is not None:
                 self.task_owner.error = GEN_STOPPED_TO_PREVENT_REGEN
             self.ao_reason = "generation ran out of samples: output holds its last value"
@@ -386,6 +402,7 @@ class LabFakeServer(DaqmxService):
         self._tasks: dict[int, _Task] = {}
         self._next = 1
         self._going = False
+        self._calls_of: dict[str, int] = {}
         self.hw.throttle = self._clock_bound
 
     def _clock_bound(self) -> float | None:
@@ -403,6 +420,16 @@ class LabFakeServer(DaqmxService):
         return min(bounds) if bounds else None
 
     # -- the service's hooks --
+    def _hold(self, name: str) -> None:
+        slow = [f for f in self.faults if isinstance(f, SlowCall) and f.rpc == name]
+        if not slow:
+            return
+        with self.hw.lock:
+            count = self._calls_of[name] = self._calls_of.get(name, 0) + 1
+        for f in slow:
+            if f.nth == count:
+                time.sleep(f.seconds)
+
     def _before_call(self) -> None:
         if self._going:
             raise ServerGoing()
@@ -475,7 +502,7 @@ class LabFakeServer(DaqmxService):
 
     def _rpc_GetDeviceAttributeBool(self, req):
         self._device(req.device_name)
-        return self._pb2.GetDeviceAttributeBoolResponse(value=req.attribute_raw == 0x22CA)  # IsSimulated
+        return self._pb2.GetDeviceAttributeBoolResponse(value=req.attribute_raw == 0x22CA and self.hw.reports_simulated)
 
     def _rpc_GetErrorString(self, req):
         return self._pb2.GetErrorStringResponse(error_string=ERROR_STRINGS.get(req.error_code, ""))
@@ -501,11 +528,33 @@ class LabFakeServer(DaqmxService):
 
     # -- tasks --
     def _rpc_CreateTask(self, req):
+        # Named sessions as grpc-device's SessionRepository::add_session: a name persists until
+        # cleared (a killed client's tasks stay, keeping their channels reserved); INITIALIZE_NEW
+        # on an existing name → ALREADY_EXISTS, ATTACH on a missing one → FAILED_PRECONDITION,
+        # AUTO attaches (source/server/session_repository.cpp).
+        behaviour = getattr(req, "initialization_behavior", 0)
+        name = req.session_name
         with self.hw.lock:
+            live = {t.name: t for t in self._tasks.values() if not t.cleared}
+            if name and name in live:
+                if behaviour == 1:
+                    raise GrpcStatus("ALREADY_EXISTS", f"Cannot initialize '{name}' when a session already exists.")
+                t = live[name]
+                return self._pb2.CreateTaskResponse(task=self._session_pb2.Session(name=name, id=t.id),
+                                                     new_session_initialized=False)
+            if behaviour == 2:
+                raise GrpcStatus("FAILED_PRECONDITION", f"Cannot attach to '{name}' because a session has not been "
+                                                        "initialized.")
             tid, self._next = self._next, self._next + 1
-            self._tasks[tid] = _Task(tid, req.session_name or f"_unnamedTask<{tid}>")
+            self._tasks[tid] = _Task(tid, name or f"_unnamedTask<{tid}>")
         return self._pb2.CreateTaskResponse(task=self._session_pb2.Session(name=self._tasks[tid].name, id=tid),
                                              new_session_initialized=True)
+
+    @property
+    def sessions(self) -> list[str]:
+        """Names of the tasks the server holds (not cleared): truth for tests."""
+        with self.hw.lock:
+            return sorted(t.name for t in self._tasks.values() if not t.cleared)
 
     def _rpc_GetTaskAttributeString(self, req):
         t = self._task(req.task)
@@ -758,8 +807,12 @@ class LabFakeServer(DaqmxService):
         return self._pb2.WriteAnalogScalarF64Response()
 
     def _own(self, t: _Task) -> None:
+        # A started task keeps its channel reserved until it is stopped or cleared — also after its
+        # generation stopped on an error (−200290): the task stays in the running state until
+        # DAQmxStopTask (NI-DAQmx Help, "Task State Model"; "Reserved State"). A killed client's
+        # task on a gRPC server therefore keeps the NI 9263 reserved (−50103).
         owner = self.hw.task_owner
-        if owner is not None and owner is not t and owner.started and not owner.cleared and owner.segment is not None and owner.segment.end_t is None:
+        if owner is not None and owner is not t and owner.started and not owner.cleared:
             raise _Failure(RESOURCE_RESERVED)
         self.hw.task_owner = t
 
