@@ -154,7 +154,7 @@ class DriveSchedule:
         v = self.amplitude_v * env * np.sin(2 * np.pi * freq * (k - start) / self.rate_hz)
         return np.clip(v, -self.limit_v, self.limit_v)
 
-    def quiet_end(self, k_min: int, k_max: int) -> int:
+    def quiet_end(self, k_min: int, k_max: int) -> int | None:
         """Where to end a write ahead of the generation: the end ``e`` in ``[k_min, k_max]`` whose
         last sample ``e − 1`` is the one nearest a zero crossing of the drive (the latest such).
 
@@ -162,13 +162,17 @@ class DriveSchedule:
         Help, "Regeneration"; error −200290): a host that stalls longer than its lead then leaves
         this value on the amplifier. Ending every write next to a zero crossing makes it
         ≤ amplitude × sin(π f / rate) (6.3 mV for 0.1 V at 20 Hz and 1 kS/s) instead of up to the
-        amplitude. ``k_max`` when no crossing lies in the window."""
-        if k_max <= k_min:
-            return k_max
-        lo = max(0, k_min - 1)
+        amplitude. None when no crossing lies in the window."""
+        if k_max < k_min:
+            return None
+        lo = max(0, k_min - 2)
         x = self.samples(lo, k_max + 1 - lo)  # x[j] is sample lo + j, up to sample k_max
-        a, b = x[:-1], x[1:]
-        quiet = (a == 0) | ((np.sign(a) != np.sign(b)) & (np.abs(a) <= np.abs(b)))
-        j0 = k_min - 1 - lo
-        hits = np.nonzero(quiet[j0:])[0]
-        return k_max if len(hits) == 0 else int(lo + j0 + hits[-1] + 1)
+        # Sample j is "quiet" when it is zero or the nearer of the two samples around a sign change
+        # (before it, or after it).
+        a, b, c = np.abs(x[:-2]), np.abs(x[1:-1]), np.abs(x[2:])  # samples j-1, j, j+1
+        sa, sb, sc = np.sign(x[:-2]), np.sign(x[1:-1]), np.sign(x[2:])
+        quiet = (b == 0) | ((sb != sc) & (b <= c)) | ((sa != sb) & (b <= a))
+        # quiet[i] is about sample lo + 1 + i; the last written sample e − 1 ∈ [k_min − 1, k_max − 1]
+        i0 = k_min - 2 - lo
+        hits = np.nonzero(quiet[max(i0, 0):])[0]
+        return None if len(hits) == 0 else int(lo + 1 + max(i0, 0) + hits[-1] + 1)

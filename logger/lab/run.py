@@ -688,6 +688,10 @@ class LabRun:
         if target <= self.k_written:
             return
         end = self.schedule.quiet_end(max(self.k_written + 1, generated + self.lead // 2), target)
+        if end is None:
+            if self.k_written >= generated + self.lead // 2:
+                return  # half a lead is buffered: wait for the next crossing (a half period ≤ lead/2 from 2 Hz)
+            end = target
         if end <= self.k_written:
             return
         data = self.schedule.samples(self.k_written, end - self.k_written)

@@ -173,6 +173,7 @@ class BenchHardware:
         self.reports_simulated = reports_simulated
         #: (device time, value held) of every generation that ran out of samples (truth for tests).
         self.underflows: list[tuple[float, float]] = []
+        self.ao_at_offset_nulling: list[float] = []  # the output during each offset nulling (truth for tests)
         self._save_state()
 
     # -- device clock --
@@ -403,6 +404,7 @@ class LabFakeServer(DaqmxService):
         self._next = 1
         self._going = False
         self._calls_of: dict[str, int] = {}
+        self.slow_calls: list[tuple[str, float]] = []  # (RPC, device time) of each SlowCall (truth for tests)
         self.hw.throttle = self._clock_bound
 
     def _clock_bound(self) -> float | None:
@@ -428,6 +430,7 @@ class LabFakeServer(DaqmxService):
             count = self._calls_of[name] = self._calls_of.get(name, 0) + 1
         for f in slow:
             if f.nth == count:
+                self.slow_calls.append((name, self.hw.now()))
                 time.sleep(f.seconds)
 
     def _before_call(self) -> None:
@@ -666,6 +669,7 @@ class LabFakeServer(DaqmxService):
         if t.started:
             raise _Failure(CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING)
         now = self.hw.now()
+        self.hw.ao_at_offset_nulling.append(self.hw.ao_output_v)  # truth: what the amplifier got meanwhile
         times = np.linspace(max(0.0, now - 0.49), now, 50)
         for c in t.chans:
             if c.kind == "force" and req.channel in ("", c.name, c.phys):
@@ -905,7 +909,8 @@ class LabFakeServer(DaqmxService):
         idx = np.arange(t.read_pos, t.read_pos + n, dtype=np.int64)
         times = t.t0 + idx / t.rate
         for k, f in enumerate(self.faults):
-            if k not in t.fired and f.task_kind == kind and len(times) and times[-1] >= f.at_s:
+            if (isinstance(f, ReadFault) and k not in t.fired and f.task_kind == kind and len(times)
+                    and times[-1] >= f.at_s):
                 t.fired.add(k)
                 self.faults[k] = f  # keep
                 raise _Failure(f.code)
