@@ -268,6 +268,12 @@ class _Connection:
             self.channel = None
 
 
+def grpc_connection(address: str) -> _Connection:
+    """A gRPC channel to ``grpc://HOST:PORT`` with carbody's call deadlines and keepalive (for the
+    lab's tasks too): ``.channel`` for nidaqmx's GrpcSessionOptions, ``.close()``."""
+    return _Connection(address)
+
+
 class _OneLine(logging.Filter):
     """nidaqmx's worker threads log unhandled exceptions with a traceback: keep them on one line
     (the traceback only with --debug, i.e. when carbody's logger is at DEBUG)."""

@@ -211,6 +211,8 @@ class LabRun:
         self.session_id = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
         self._nd: Any = None  # the nidaqmx module (logger.nidaq.nidaqmx_module)
         self._channel: Any = None
+        self._conn: Any = None  # logger.nidaq._Connection (gRPC channel with call deadlines)
+        self._target = ""
         self._sim: Any = None
         self.tasks: dict[str, Any] = {}
         self.part: PartWriter | None = None
@@ -256,10 +258,18 @@ class LabRun:
         else:
             target = parse_address(self.address)
         if target:
-            import grpc
-
-            self._channel = grpc.insecure_channel(target)
             self._target = target
+            self._open_channel()
+
+    def _open_channel(self) -> None:
+        """A gRPC channel whose every call has a deadline (logger.nidaq's interceptor: nidaqmx
+        passes none, so a server that stops answering would hold the drive's thread for ever)."""
+        from ..nidaq import GRPC_PREFIX, grpc_connection
+
+        if self._conn is not None:
+            self._conn.close()
+        self._conn = grpc_connection(GRPC_PREFIX + self._target)
+        self._channel = self._conn.channel
 
     def _opts(self, name: str = ""):
         if self._channel is None:
@@ -806,10 +816,7 @@ class LabRun:
         while time.monotonic() < deadline:
             try:
                 if self._channel is not None:  # a fresh channel: no reconnection back-off from the dead one
-                    import grpc
-
-                    self._channel.close()
-                    self._channel = grpc.insecure_channel(self._target)
+                    self._open_channel()
                 try:
                     self._on_demand_zero()
                 except self._nd.errors.DaqError as exc:
@@ -843,8 +850,9 @@ class LabRun:
             return
 
     def _shutdown(self) -> None:
-        if self._channel is not None:
-            self._channel.close()
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
             self._channel = None
         if self._sim is not None:
             self._sim.stop(grace=0.2)
