@@ -725,6 +725,8 @@ class NidaqSource:
             raise LoggerError("NidaqSource.start() before open()")
         self._sink = sink
         self._stopping.clear()
+        if self._conn is not None:
+            self._conn.cap_s = None  # a source stopped once and started again: full deadlines
         self._clock = self._clock or SampleClockEstimator(self._rate)
         self._start_task(first=True)
         self._settling("start")

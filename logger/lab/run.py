@@ -314,10 +314,8 @@ class LabRun:
         """Clear the tasks a crashed lab run left on this gRPC server (its registry beside the
         session folders untouched for :data:`REGISTRY_STALE_S`): a task left running keeps the
         NI 9263 reserved (−50103) and its output where it stopped. Returns the names cleared."""
-        if self._channel is None:
+        if self._conn is None:
             return []
-        from nidaqmx.grpc_session_options import SessionInitializationBehavior as B
-
         cleared = []
         for path in sorted(self.registry_dir.glob(REGISTRY_GLOB)):
             if path == self.registry_path:
@@ -333,8 +331,7 @@ class LabRun:
                 if not str(name).startswith(TASK_PREFIX):
                     continue
                 try:
-                    opts = self._nd.GrpcSessionOptions(self._channel, name, initialization_behavior=B.ATTACH_TO_SERVER_SESSION)
-                    self._nd.Task(name, grpc_options=opts).close()
+                    self._nd.Task(name, grpc_options=self._conn.grpc_options(name, "attach")).close()
                     cleared.append(name)
                 except (self._nd.errors.DaqError, self._nd.errors.RpcError) as exc:
                     log.debug("leftover task %s: %s", name, _one_line(exc))  # already gone
