@@ -67,7 +67,7 @@ class AmplifierConfig:
     gain: float = 5.0  # the gain setting of the amplifier (unconfirmed; recorded with the session)
     gain_units: str = "V/V"
     shaker_model: str = "LDS V201"
-    interlock: str = ""  # how the amplifier is interlocked (recorded; see docs/lab.md)
+    interlock: str = ""  # how the amplifier is interlocked (recorded; docs/lab.md); empty: run refused on real hardware unless confirmed
 
 
 @dataclass(frozen=True)

@@ -209,3 +209,17 @@ def test_a_really_sigstopped_server_process_is_detected_recovered_and_stopped(ca
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def test_fault_options_for_freeze_and_removal_parse_and_refuse_in_one_line():
+    from logger import ConfigError
+    from logger.daq_source import fake_options
+    from logger.sim_daq import Unplug
+
+    assert fake_options([("freeze-at", "4000:2.5")])["faults"] == [Freeze(4000, 2.5)]
+    assert fake_options([("inject", "-88705:4000:3")])["faults"] == [Unplug(4000, 3.0, -88705)]
+    assert fake_options([("inject", "-50405:10")])["faults"] == [Unplug(10, 2.0, -50405)]  # removal: 2 s default
+    for bad in ("4000", "x:1", "4000:0", "-1:2"):
+        with pytest.raises(ConfigError, match="expected INDEX:SECONDS") as exc:
+            fake_options([("freeze-at", bad)])
+        assert "\n" not in str(exc.value)
