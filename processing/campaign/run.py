@@ -22,7 +22,12 @@ Cache: a session's result is kept in ``DIR/.cache/KEY.json`` where KEY hashes th
 *content* (BLAKE2b of every part's bytes, so a copy or a moved folder is the same session and a
 re-written part is not; the hash itself is remembered per (path, size, mtime) so a re-run does not
 read the bytes again), the analysis configuration, the carbody version and the recording-format
-version: adding a session analyses only the new one; an upgrade or another option re-analyses.
+version: adding a session analyses only the new one; an upgrade or another option re-analyses, and
+switching back finds the old entries (kept by their full key, the least recently used dropped
+beyond ``CampaignOptions.cache_max_bytes``).
+
+What a session's files lack (a part cut short or not closed, a part missing) is decided in one
+place, :func:`recording_damage`, and flagged in ``campaign.json``.
 
 Direction of travel: the GPS positions are projected on the route (by default CFR line 800,
 București Nord – Constanța, :data:`gps.route.BUCHAREST_CONSTANTA`); km from the first station
@@ -56,9 +61,9 @@ from processing.analysis.session import AnalysisConfig
 log = logging.getLogger(__name__)
 
 #: Version of ``campaign.json`` and of the tables' columns: raised when a field changes meaning or goes.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 #: Version of the cached per-session result (part of the cache key).
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 TABLES = ("sequences", "bins", "modes", "comfort_zones")
 SUMMARY = "campaign.json"
 CACHE_DIR = ".cache"
@@ -68,6 +73,10 @@ MIN_TRAVEL_KM = 0.1
 
 class CampaignError(ProcessingError):
     """A campaign that cannot run (no session, unreachable scheduler, ...)."""
+
+
+class SchedulerLost(CampaignError):
+    """The Dask scheduler went away during the run (the sessions finished before are cached)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +89,11 @@ class CampaignOptions:
     km_cell_km: float = 1.0  # cell of the per-km comparison
     max_offset_km: float = 5.0  # farther from the route: direction off_route, km unknown
     progress: bool = True  # tqdm bar on stderr (drawn only on a terminal)
+    # HOST:PORT of the local cluster's Dask dashboard (needs bokeh); "" = no dashboard (the
+    # scheduler's own HTTP routes then listen on 127.0.0.1 at a free port, like everything else)
+    dashboard: str = ""
+    # cached results beyond this many bytes: the least recently used dropped (never this run's)
+    cache_max_bytes: int = 4 << 30
 
 
 # ------------------------------------------------------------------------------ finding sessions
@@ -124,6 +138,14 @@ def content_hash(session: Path, known: dict | None = None) -> str:
     """BLAKE2b over each part's name and bytes. ``known`` maps "path|size|mtime_ns" to a part's
     digest from an earlier run (updated in place): an unchanged file is not read again."""
     h = hashlib.blake2b(digest_size=16)
+    for name, digest in part_digests(session, known):
+        h.update(name.encode() + b"\0" + digest.encode() + b"\0")
+    return h.hexdigest()
+
+
+def part_digests(session: Path, known: dict | None = None) -> list[tuple[str, str]]:
+    """(name, BLAKE2b of the bytes) of each part, in part order (see :func:`content_hash`)."""
+    out = []
     for part in _parts(session):
         st = part.stat()
         tag = f"{part.resolve()}|{st.st_size}|{st.st_mtime_ns}"
@@ -136,8 +158,8 @@ def content_hash(session: Path, known: dict | None = None) -> str:
             digest = ph.hexdigest()
             if known is not None:
                 known[tag] = digest
-        h.update(part.name.encode() + b"\0" + digest.encode() + b"\0")
-    return h.hexdigest()
+        out.append((part.name, digest))
+    return out
 
 
 def carbody_version() -> str:
@@ -207,20 +229,68 @@ def _finite(o):
     return o
 
 
+def recording_damage(rec) -> dict:
+    """What a session's files lack, decided here only (the campaign's ``damaged`` flag): a part
+    cut short or not closed (the reader's ``recovered``, with why its reading stopped), a part
+    missing from the numbering, or a last part whose closing record says the recording went on
+    (``continued``) in a part that is not here. Returns ``{"damaged", "reasons", "cut_parts",
+    "missing_parts", "exit_status", "failure"}``; ``exit_status`` is the last part's closing
+    status (``unknown (not closed)`` without one).
+
+    Extend here when the reader reports more (e.g. chunks skipped past damage, with the time span
+    and samples lost): every campaign output takes the flag and the reasons from this dict."""
+    reasons: list[str] = []
+    cut = []
+    for p in rec.parts:
+        if p.recovered:
+            cut.append(p.path.name)
+            why = " ".join(str(p.error).split())
+            reasons.append(f"{p.path.name} cut short or not closed" + (f" (reading stopped: {why[:160]})" if why else ""))
+    numbers = [int(m[1]) for m in (fmt.PART_RE.match(p.path.name) for p in rec.parts) if m]
+    missing = sorted(set(range(0, max(numbers) + 1)) - set(numbers)) if numbers else []
+    if missing:
+        reasons.append(f"part(s) {', '.join(f'{k:04d}' for k in missing)} missing")
+    closing = rec.closing
+    exit_status = (closing or {}).get("exit_status") or "unknown (not closed)"
+    if closing is not None and exit_status == "continued":
+        reasons.append(f"the recording continued after {rec.parts[-1].path.name}, whose next part is not here")
+    return {"damaged": bool(reasons), "reasons": reasons, "cut_parts": cut, "missing_parts": missing,
+            "exit_status": exit_status, "failure": (closing or {}).get("failure", "")}
+
+
+def _worker_name() -> str:
+    import socket
+
+    try:
+        from distributed import get_worker
+
+        return f"{get_worker().address} on {socket.gethostname()}"
+    except (ImportError, ValueError):
+        return socket.gethostname()
+
+
 def analyse_session(path: str, cfg: AnalysisConfig, options: CampaignOptions = CampaignOptions()) -> dict:
     """The task run on a worker: one session analysed, as plain rows (picklable, JSON-able).
-    Returns ``{"error": reason}`` for a session that cannot be analysed."""
+    Returns ``{"error": reason}`` for a session that cannot be analysed, with ``"unreachable":
+    worker`` when the folder is not there where the task runs (the campaign then tells a worker
+    that cannot see a path from a folder that went away)."""
     from logger.reader import Recording
 
     from processing.analysis import session as analysis_mod
     from processing.analysis.session import analyse
 
+    if not os.path.isdir(path):
+        return {"error": f"{path}: no such folder where the task ran ({_worker_name()})", "unreachable": _worker_name()}
     try:
         rec = Recording(path)
         a = analyse(rec, cfg)
     except (ProcessingError, LoggerError, OSError, ValueError) as exc:
         msg = f"{exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename else str(exc)
-        return {"error": " ".join(msg.split()) or type(exc).__name__}
+        out: dict[str, Any] = {"error": " ".join(msg.split()) or type(exc).__name__}
+        if isinstance(exc, FileNotFoundError):
+            out["unreachable"] = _worker_name()
+        return out
+    damage = recording_damage(rec)
     sid = a.session.get("session_id", "") or Path(path).name
     trace = a.traceability or {}
     start_utc = trace.get("start_utc", a.sequences[0].start_utc if a.sequences else "")
@@ -259,10 +329,13 @@ def analyse_session(path: str, cfg: AnalysisConfig, options: CampaignOptions = C
                "direction": direction, "km_start": km_start, "km_end": km_end, "channel": a.channel,
                "sample_rate_hz": a.sample_rate_hz, "sequences": len(a.sequences), "clean_sequences": len(clean),
                "bins": len(a.bins), "modes": len(modes), "recovered_parts": a.quality.get("recovered_parts", 0),
+               "parts": len(rec.parts), "lost_samples": int(a.quality.get("lost_samples", 0) or 0),
+               "damaged": damage["damaged"], "damage": "; ".join(damage["reasons"]) or None,
+               "exit_status": damage["exit_status"],
                "software_version": trace.get("software_version", ""), "format_version": trace.get("format_version", "")}
-    doc = _finite({"session": session, "sequences": sequences, "bins": bins, "modes": modes, "comfort_zones": zones,
-                   "frequencies_hz": [float(v) for v in a.frequencies_hz],
-                   "clean_psd_sum": [float(v) for v in np.sum(clean, axis=0)] if clean else None,
+    doc = _finite({"session": session, "damage": damage, "sequences": sequences, "bins": bins, "modes": modes,
+                   "comfort_zones": zones, "frequencies_hz": [float(v) for v in a.frequencies_hz],
+                   "segments_per_psd": analysis_mod._segments_per_psd(int(round(cfg.sequence_s * cfg.df_hz * 1000)), 1000),
                    "notes": list(a.notes)})
     doc["modal_psds"] = np.array(modal_psds, dtype=np.float64) if modal_psds else None  # kept beside the JSON cache (.npz)
     return doc
@@ -270,10 +343,32 @@ def analyse_session(path: str, cfg: AnalysisConfig, options: CampaignOptions = C
 
 # ------------------------------------------------------------------------------ execution on Dask
 
+def check_dashboard(options: CampaignOptions) -> tuple[str, int] | None:
+    """(host, port) of the dashboard asked for, None when none is; CampaignError on a bad value,
+    with ``--scheduler`` (that cluster's dashboard is its own) or without bokeh."""
+    if not options.dashboard:
+        return None
+    host, sep, port = options.dashboard.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise CampaignError(f"--dashboard {options.dashboard!r}: expected HOST:PORT, e.g. 127.0.0.1:8787")
+    if options.scheduler:
+        raise CampaignError("--dashboard is the local cluster's; the scheduler at "
+                            f"{options.scheduler} serves its own dashboard")
+    try:
+        import bokeh  # noqa: F401  (Dask's dashboard is drawn with it)
+    except ImportError:
+        raise CampaignError("--dashboard needs bokeh, which Dask's dashboard is drawn with: pip install bokeh") from None
+    return host, int(port)
+
+
 def _client(options: CampaignOptions, n_tasks: int):
     """A Dask client: to the scheduler asked for, or to a LocalCluster of process workers with one
     thread each (Dask's nanny pins OMP/MKL/OpenBLAS threads to 1 in its workers:
-    ``distributed.nanny.pre-spawn-environ``)."""
+    ``distributed.nanny.pre-spawn-environ``). The local cluster listens on 127.0.0.1 only: its
+    scheduler, workers and nannies (``host``), and the scheduler's HTTP server, which carries the
+    dashboard only when ``options.dashboard`` asks for it (at that address; Dask's default,
+    ``:8787``, is every interface)."""
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
@@ -282,50 +377,105 @@ def _client(options: CampaignOptions, n_tasks: int):
         addr = options.scheduler
         if "://" not in addr:
             addr = "tcp://" + addr
-        logging.getLogger("distributed").setLevel(logging.DEBUG if log.isEnabledFor(logging.DEBUG) else logging.CRITICAL)
         try:
             return Client(addr, timeout=f"{options.connect_timeout_s}s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise CampaignError(f"Dask scheduler {options.scheduler} unreachable ({type(exc).__name__}: "
                                 f"{' '.join(str(exc).split())[:160]})") from None
-    logging.getLogger("distributed").setLevel(logging.DEBUG if log.isEnabledFor(logging.DEBUG) else logging.ERROR)
+    dash = check_dashboard(options)
     workers = max(1, min(options.jobs or (os.cpu_count() or 1), n_tasks))
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+    address = f"{dash[0]}:{dash[1]}" if dash else "127.0.0.1:0"
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=address, scheduler_kwargs={"dashboard": dash is not None})
     return Client(cluster), cluster
 
 
-def run_tasks(tasks: list[tuple[str, str]], cfg: AnalysisConfig, options: CampaignOptions) -> tuple[dict[str, dict], dict]:
-    """{key: result} of ``analyse_session`` for each (key, path), on Dask; and how it ran."""
+class _QuietDistributed:
+    """Dask's own log lines (a lost connection is logged at ERROR with an empty message and a
+    traceback) kept off the terminal while the campaign runs, unless --debug: the campaign says
+    what happened in its own line. Levels restored after."""
+
+    def __enter__(self):
+        self.saved = {}
+        level = logging.DEBUG if log.isEnabledFor(logging.DEBUG) else logging.CRITICAL + 1
+        names = ["distributed", "tornado", "bokeh"] + [n for n in logging.root.manager.loggerDict
+                                                       if n.startswith(("distributed.", "tornado."))]
+        for name in names:
+            lg = logging.getLogger(name)
+            self.saved[name] = lg.level
+            lg.setLevel(level)
+        return self
+
+    def __exit__(self, *exc):
+        for name, level in self.saved.items():
+            logging.getLogger(name).setLevel(level)
+        return False
+
+
+def _lost(exc: BaseException, client) -> bool:
+    """Whether a task's exception is the scheduler's loss (the client cancels every pending future
+    with reason ``scheduler-connection-lost``) rather than the task's own failure."""
+    from concurrent.futures import CancelledError
+
+    if not isinstance(exc, CancelledError):
+        return False
+    return getattr(exc, "reason", "") == "scheduler-connection-lost" or getattr(client, "status", "running") != "running"
+
+
+def run_tasks(tasks: list[tuple[str, str]], cfg: AnalysisConfig, options: CampaignOptions,
+              on_result=None) -> tuple[dict[str, dict], dict]:
+    """{key: result} of ``analyse_session`` for each (key, path), on Dask; and how it ran.
+    ``on_result(key, result)`` is called as each arrives (the caller caches it at once). Raises
+    SchedulerLost when the scheduler goes away (the results so far were given to ``on_result``)."""
     if not tasks:
-        return {}, {"kind": "none", "workers": 0}
+        return {}, {"kind": "none", "workers": 0, "dashboard": None}
     from dask.distributed import as_completed
 
     from processing.analysis.batch import Progress
 
-    client, cluster = _client(options, len(tasks))
-    info = {"kind": "scheduler" if options.scheduler else "local", "address": options.scheduler or "LocalCluster",
-            "workers": len(client.scheduler_info().get("workers", {}))}
     out: dict[str, dict] = {}
-    bar = Progress(f"analysing {len(tasks)} sessions", len(tasks)) if options.progress else None
-    try:
-        futures = {}
-        for key, path in tasks:
-            fut = client.submit(analyse_session, path, cfg, options, key=f"carbody-campaign-{key}", pure=False)
-            futures[fut] = key
-        for i, fut in enumerate(as_completed(list(futures)), 1):
-            key = futures[fut]
-            try:
-                out[key] = fut.result()
-            except Exception as exc:  # a worker crashed or the task raised: that session failed, the others go on
-                out[key] = {"error": f"internal error on the worker: {type(exc).__name__}: {' '.join(str(exc).split())}"}
+    lost: BaseException | None = None
+    with _QuietDistributed():
+        client, cluster = _client(options, len(tasks))
+        info = {"kind": "scheduler" if options.scheduler else "local", "address": options.scheduler or "LocalCluster",
+                "workers": len(client.scheduler_info().get("workers", {})),
+                "dashboard": client.dashboard_link if options.dashboard else None}
+        bar = Progress(f"analysing {len(tasks)} sessions", len(tasks)) if options.progress else None
+        try:
+            futures = {}
+            for key, path in tasks:
+                fut = client.submit(analyse_session, path, cfg, options, key=f"carbody-campaign-{key}", pure=False)
+                futures[fut] = key
+            for i, fut in enumerate(as_completed(list(futures)), 1):
+                key = futures[fut]
+                try:
+                    r = fut.result()
+                except Exception as exc:
+                    if _lost(exc, client):
+                        lost = lost or exc
+                        continue
+                    # the task raised or its worker died: that session failed, the others go on
+                    name = "its worker died" if type(exc).__name__ == "KilledWorker" else "internal error on the worker"
+                    r = {"error": f"{name}: {type(exc).__name__}: {' '.join(str(exc).split())}"}
+                out[key] = r
+                if on_result is not None:
+                    on_result(key, r)
+                if bar:
+                    bar(i, len(tasks))
+        finally:
             if bar:
-                bar(i, len(tasks))
-    finally:
-        if bar:
-            bar.close()
-        client.close()
-        if cluster is not None:
-            cluster.close()
+                bar.close()
+            for closing in (client, cluster):
+                if closing is not None:
+                    try:
+                        closing.close()
+                    except Exception as exc:  # closing after a lost scheduler: nothing left to close
+                        log.debug("closing %s: %s", type(closing).__name__, exc)
+    if lost is not None:
+        where = options.scheduler or "(local cluster)"
+        raise SchedulerLost(f"Dask scheduler {where} lost during the run: {len(out)} of {len(tasks)} sessions "
+                            f"analysed (kept in the cache), {len(tasks) - len(out)} not; run the campaign again "
+                            f"to finish them")
     return out, info
 
 
@@ -454,74 +604,116 @@ def compare_km(sequences: list[dict], cell_km: float) -> list[dict]:
     return out
 
 
+DRIFT_MODEL = ("frequency = a level per direction of travel + one straight line in time (least squares); "
+               "90 % interval of the slope from Student's t")
+
+
+def _days(stamps) -> np.ndarray:
+    import datetime as dt
+
+    return np.array([dt.datetime.fromisoformat(t.replace("Z", "+00:00")).timestamp() / 86400.0 for t in stamps])
+
+
+def drift_fit(days, freqs, groups) -> dict:
+    """Slope of ``freqs`` against ``days`` with one level per group (direction as a factor: a
+    mode that differs between directions is not a drift): ``hz_per_day``, ``hz_per_day_se``,
+    ``hz_per_day_ci`` (90 %), ``drift_detected`` (the interval excludes 0) and the levels' offsets
+    from the first group's; {} when no slope can be told (no group with two dates, or no degree
+    of freedom left)."""
+    days, f = np.asarray(days, float), np.asarray(freqs, float)
+    names = sorted(set(groups))
+    g = np.array([names.index(x) for x in groups])
+    within = any(np.ptp(days[g == k]) > 0 for k in range(len(names)) if np.sum(g == k) > 1)
+    dof = len(f) - 1 - len(names)
+    if not within or dof < 1:
+        return {}
+    t = days - days.mean()
+    A = np.column_stack([t] + [(g == k).astype(float) for k in range(len(names))])
+    coef, *_ = np.linalg.lstsq(A, f, rcond=None)
+    resid = f - A @ coef
+    s2 = float(resid @ resid) / dof
+    cov = s2 * np.linalg.pinv(A.T @ A)
+    se = math.sqrt(max(float(cov[0, 0]), 0.0))
+    from scipy import stats
+
+    q = float(stats.t.ppf(0.95, dof))
+    slope = float(coef[0])
+    return {"hz_per_day": slope, "hz_per_day_se": se, "hz_per_day_ci": [slope - q * se, slope + q * se],
+            "drift_detected": bool(abs(slope) > q * se), "dof": dof,
+            "level_offsets_hz": {n: float(coef[1 + k] - coef[1]) for k, n in enumerate(names)}}
+
+
 def mode_drift(modes: list[dict]) -> tuple[list[dict], dict]:
-    """Each session's identified modes in date order, and per mode a straight-line drift of
-    frequency against time (Hz per day) with its standard error when three or more sessions have it."""
+    """Each session's identified modes in date order, and per mode its drift in time with the
+    direction of travel as a factor (:func:`drift_fit`: a mode that is higher on the return run is
+    an offset, not a drift), the mean and spread per direction and, per direction with three or
+    more dated sessions, that direction's own straight line."""
     rows = sorted((m for m in modes if m.get("identified")), key=lambda m: (m.get("name", ""), m.get("start_utc", "")))
     out = [{k: m.get(k) for k in ("name", "session_id", "date", "start_utc", "direction", "frequency_hz", "frequency_ci",
                                   "damping_ratio", "damping_ratio_ci", "sequences")} for m in rows]
     drift = {}
     for name in sorted({m["name"] for m in out}):
-        pts = [(m["start_utc"], m["frequency_hz"]) for m in out if m["name"] == name and m["frequency_hz"] is not None]
-        entry: dict[str, Any] = {"sessions": len(pts)}
-        if len(pts) >= 3:
-            import datetime as dt
-
-            days = np.array([dt.datetime.fromisoformat(t.replace("Z", "+00:00")).timestamp() / 86400.0 for t, _ in pts])
-            f = np.array([v for _, v in pts])
-            if np.ptp(days) > 0:
-                A = np.vstack([days - days.mean(), np.ones_like(days)]).T
-                coef, res, *_ = np.linalg.lstsq(A, f, rcond=None)
-                resid = f - A @ coef
-                s2 = float(resid @ resid) / (len(f) - 2)
-                entry["hz_per_day"] = float(coef[0])
-                entry["hz_per_day_se"] = math.sqrt(s2 / float(((days - days.mean()) ** 2).sum()))
-        freqs = [v for _, v in pts]
-        entry["frequency_hz_mean"] = float(np.mean(freqs)) if freqs else None
-        entry["frequency_hz_spread"] = float(np.std(freqs, ddof=1)) if len(freqs) > 1 else None
+        pts = [(m["start_utc"], m.get("direction") or "unknown", m["frequency_hz"]) for m in out
+               if m["name"] == name and m["frequency_hz"] is not None and m.get("start_utc")]
+        freqs = [v for *_, v in pts]
+        entry: dict[str, Any] = {"sessions": len(pts), "directions": sorted({d for _, d, _ in pts}), "model": DRIFT_MODEL,
+                                 "frequency_hz_mean": float(np.mean(freqs)) if freqs else None,
+                                 "frequency_hz_spread": float(np.std(freqs, ddof=1)) if len(freqs) > 1 else None}
+        if pts:
+            entry.update(drift_fit(_days([t for t, _, _ in pts]), freqs, [d for _, d, _ in pts]))
+        by_dir = {}
+        for d in entry["directions"]:
+            sel = [(t, v) for t, dd, v in pts if dd == d]
+            vals = [v for _, v in sel]
+            one: dict[str, Any] = {"sessions": len(sel), "frequency_hz_mean": float(np.mean(vals)),
+                                   "frequency_hz_spread": float(np.std(vals, ddof=1)) if len(vals) > 1 else None}
+            if len(sel) >= 3:
+                fit = drift_fit(_days([t for t, _ in sel]), vals, [d] * len(sel))
+                one.update({k: fit[k] for k in ("hz_per_day", "hz_per_day_se", "hz_per_day_ci", "drift_detected") if k in fit})
+            by_dir[d] = one
+        entry["by_direction"] = by_dir
         drift[name] = entry
     return out, drift
 
 
+def pooled_method(direction: str, sessions: int, sequences: int, segments_per_psd: int, sequence_s: float) -> str:
+    """What the pooled identification used, exactly."""
+    return (f"processing.analysis.modal.identify (maximum-likelihood Whittle fit, Hann kernel modelled, 90 % intervals "
+            f"from the Fisher information) on one group of {sequences} {sequence_s:g}-s sequence PSDs ({segments_per_psd} "
+            f"Hann segments each) pooled from the {sessions} {direction} session(s): the sequences each session's own "
+            f"identification used, not its long segments; directions pooled apart")
+
+
 def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
-    """Modal identification over the campaign: the session modal identification
-    (:func:`processing.analysis.modal.identify`: maximum-likelihood fit, window modelled, 90 % intervals
-    from the Fisher information) run on the 20-s PSDs of the sequences every session's own
-    identification used, pooled in date order (not on the sessions' long segments).
-    Without processing.analysis.modal (an older analysis): the pooled mean PSD's peak in each band (no
-    interval). Empty when the sessions' frequency grids differ."""
+    """Modal identification over the campaign, per direction of travel (a mode that differs
+    between directions is two populations, not one wide peak): the session modal identification
+    (:func:`processing.analysis.modal.identify`) on the 20-s PSDs of the sequences every session
+    of that direction used for its own, pooled in date order as one spectrum group (not on the
+    sessions' long segments; ``method`` says so). Empty when the sessions' frequency grids
+    differ."""
+    from processing.analysis import modal
+    from processing.analysis.session import MODE_NAMES
+
     usable = [r for r in results if r.get("frequencies_hz")]
     if not usable:
         return []
     f = np.asarray(usable[0]["frequencies_hz"])
     if any(len(r["frequencies_hz"]) != len(f) or not np.allclose(r["frequencies_hz"], f) for r in usable):
         return []
-    bands = [("bounce", cfg.bounce_band_hz, cfg.bounce_fit_hz), ("bending", cfg.bending_band_hz, cfg.bending_fit_hz)]
-    stacks = [r["modal_psds"] for r in usable if r.get("modal_psds") is not None and len(r["modal_psds"])]
-    try:
-        from processing.analysis import modal
-    except ImportError:
-        modal = None
-    if modal is not None and stacks:
-        stack = np.concatenate(stacks, axis=0)
-        channels = tuple(sorted({r["session"]["channel"] for r in usable}))
-        modes, _, _ = modal.identify(f, stack, [b for _, b, _ in bands], [n for n, _, _ in bands], cfg.df_hz,
-                                     min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels)
-        return _finite([{**m.to_json(), "sessions": len(stacks)} for m in modes])
-    from processing.analysis.spectra import find_peak
-
-    summed = [r for r in usable if r.get("clean_psd_sum")]
-    n = sum(r["session"]["clean_sequences"] for r in summed)
-    if not n:
-        return []
-    mean = np.sum([r["clean_psd_sum"] for r in summed], axis=0) / n
     out = []
-    for name, band, fit in bands:
-        pk = find_peak(f, mean, band, fit)
-        ok = pk is not None and not pk.at_edge and pk.prominence_db >= cfg.min_prominence_db
-        out.append({"name": name, "band_hz": list(band), "frequency_hz": pk.frequency_hz if ok else None,
-                    "damping_ratio": pk.damping_ratio if ok else None, "prominence_db": pk.prominence_db if ok else None,
-                    "sessions": len(summed), "sequences": n, "identified": bool(ok)})
+    for direction in sorted({r["session"]["direction"] for r in usable}):
+        group = [r for r in usable if r["session"]["direction"] == direction
+                 and r.get("modal_psds") is not None and len(r["modal_psds"])]
+        if not group:
+            continue
+        stack = np.concatenate([np.asarray(r["modal_psds"]) for r in group], axis=0)
+        segments = int(group[0].get("segments_per_psd") or 3)
+        channels = tuple(sorted({r["session"]["channel"] for r in group}))
+        modes, _, _ = modal.identify(f, stack, [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES), cfg.df_hz,
+                                     min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels,
+                                     segments_per_psd=segments)
+        method = pooled_method(direction, len(group), len(stack), segments, cfg.sequence_s)
+        out.extend({**m.to_json(), "method": method, "direction": direction, "sessions": len(group)} for m in modes)
     return _finite(out)
 
 
@@ -560,15 +752,81 @@ def _dump_json(doc: dict, path: Path) -> None:
         json.dump(_finite(doc), f, indent=1, ensure_ascii=False, allow_nan=False)
 
 
+def _touch(path: Path) -> None:
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def prune_cache(cache: Path, keep: set[str], max_bytes: int) -> list[str]:
+    """Drop the least recently used cache entries (``KEY.json`` with its ``KEY.npz``, and
+    ``pooled-KEY.json``; last use = the JSON's mtime, touched on every hit) until the cache holds
+    at most ``max_bytes``; the keys in ``keep`` (this run's) are never dropped. Returns the keys
+    dropped."""
+    entries: dict[str, list] = {}  # key -> [last use, bytes, files]
+    for q in cache.iterdir():
+        if q.name == "hashes.json" or q.suffix not in (".json", ".npz") or not q.is_file():
+            continue
+        e = entries.setdefault(q.stem, [0.0, 0, []])
+        st = q.stat()
+        e[1] += st.st_size
+        e[2].append(q)
+        if q.suffix == ".json":
+            e[0] = st.st_mtime
+    total = sum(e[1] for e in entries.values())
+    dropped = []
+    for key, (_, size, files) in sorted(entries.items(), key=lambda kv: kv[1][0]):
+        if total <= max_bytes:
+            break
+        if key in keep:
+            continue
+        for q in files:
+            q.unlink(missing_ok=True)
+        total -= size
+        dropped.append(key)
+    return dropped
+
+
+def choose_intact(members: list[dict]) -> tuple[dict | None, list[tuple[dict, str]]]:
+    """Among sessions claiming one id with different contents (``{"path", "result", "parts":
+    set of (name, digest)}``), the intact one and, for each other, why it is its partial copy:
+    its parts are a subset of the intact one's, or it is damaged (cut short, a part missing)
+    where the other is not, or both are damaged and it holds less. (None, []) when that cannot
+    be told (two intact sessions that differ): then none is analysed."""
+    def rank(m):
+        s = m["result"]["session"]
+        return (not s.get("damaged", False), len(m["parts"]), float(s.get("duration_s") or 0.0))
+
+    ordered = sorted(members, key=rank, reverse=True)
+    best, rest = ordered[0], ordered[1:]
+    best_damaged = best["result"]["session"].get("damaged", False)
+    out = []
+    for m in rest:
+        s = m["result"]["session"]
+        if m["parts"] < best["parts"]:
+            why = f"its {len(m['parts'])} part(s) are {len(m['parts'])} of the {len(best['parts'])} of"
+        elif s.get("damaged", False) and not best_damaged:
+            why = f"damaged ({s.get('damage') or 'cut short'}) where the other is intact:"
+        elif s.get("damaged", False) and float(s.get("duration_s") or 0.0) <= float(best["result"]["session"].get("duration_s") or 0.0):
+            why = f"damaged and shorter ({float(s.get('duration_s') or 0.0):.0f} s) than"
+        else:
+            return None, []
+        out.append((m, why))
+    return best, out
+
+
 def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
                  options: CampaignOptions | None = None) -> dict:
     """Find, analyse (or take from the cache) and tabulate every session; returns the summary
-    (also written to ``out/campaign.json``). Raises CampaignError before any work on bad input."""
+    (also written to ``out/campaign.json``). Raises CampaignError before any work on bad input,
+    SchedulerLost when the Dask scheduler goes away during the run (what finished is cached)."""
     from processing.output import OutputFolder
 
     cfg = cfg if cfg is not None else AnalysisConfig()
     options = options if options is not None else CampaignOptions()
     t_start = time.monotonic()
+    check_dashboard(options)  # refused before any work
     folder = OutputFolder(out, "campaign", maintained=True)  # refused here, before any work
     out = folder.path
     found, warnings = find_sessions(paths, exclude=out)
@@ -584,6 +842,7 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
     failed: list[dict] = []
     duplicates: list[dict] = []
     by_content: dict[str, Path] = {}
+    part_sets: dict[str, set] = {}
     order: list[tuple[str, Path]] = []
     seen_dirs: set[Path] = set()
     for s in found:
@@ -591,6 +850,7 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
             continue
         seen_dirs.add(s.resolve())
         try:
+            digests = part_digests(s, known)
             h = content_hash(s, known)
         except OSError as exc:
             failed.append({"path": str(s), "session_id": None, "reason": f"cannot read: {exc.strerror or exc}"})
@@ -598,9 +858,10 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
         if h in by_content:
             msg = f"{s}: the same session as {by_content[h]} (identical parts): listed once"
             log.warning("%s", msg)
-            duplicates.append({"path": str(s), "same_as": str(by_content[h])})
+            duplicates.append({"path": str(s), "same_as": str(by_content[h]), "kind": "identical"})
             continue
         by_content[h] = s
+        part_sets[h] = set(digests)
         order.append((h, s))
     keys = {h: cache_key(h, cfg, options) for h, _ in order}
     results: dict[str, dict] = {}
@@ -610,42 +871,75 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
         if doc.get("key") == keys[h] and "result" in doc:
             results[h] = doc["result"]
             results[h]["modal_psds"] = _load_psds(cache / f"{keys[h]}.npz")
+            _touch(cache / f"{keys[h]}.json")
         else:
             todo.append((h, s))
-    fresh, executor = run_tasks([(keys[h], str(s.resolve())) for h, s in todo], cfg, options)
+    path_of = {keys[h]: (h, s) for h, s in todo}
     analysed_keys = set()
-    for h, s in todo:
-        r = fresh.get(keys[h], {"error": "no result from the worker"})
+
+    def keep(key: str, r: dict) -> None:  # each result cached as it arrives (a lost scheduler keeps them)
+        h, s = path_of[key]
         results[h] = r
         if "error" not in r:
             analysed_keys.add(h)
-            _save_psds(r.get("modal_psds"), cache / f"{keys[h]}.npz")
-            _dump_json({"key": keys[h], "content_hash": h, "path": str(s),
-                        "result": {k: v for k, v in r.items() if k != "modal_psds"}}, cache / f"{keys[h]}.json")
-    # Two different sessions claiming one id cannot share a partition: both are failed.
+            _save_psds(r.get("modal_psds"), cache / f"{key}.npz")
+            _dump_json({"key": key, "content_hash": h, "path": str(s),
+                        "result": {k: v for k, v in r.items() if k != "modal_psds"}}, cache / f"{key}.json")
+
+    live = {str(p.resolve()) for d in seen_dirs if d.is_dir() for p in _parts(d)}
+    try:
+        fresh, executor = run_tasks([(keys[h], str(s.resolve())) for h, s in todo], cfg, options, on_result=keep)
+    finally:
+        _dump_json({k: v for k, v in known.items() if k.split("|")[0] in live}, hashes_path)
+    for h, s in todo:
+        results.setdefault(h, {"error": "no result from the worker"})
+    # A failure says what it is: a folder the worker could not see is not a missing file.
     by_id: dict[str, list[str]] = {}
     for h, s in order:
         r = results[h]
         if "error" in r:
-            failed.append({"path": str(s), "session_id": None, "reason": r["error"]})
+            reason = r["error"]
+            if r.get("unreachable"):
+                reason = (f"not readable where the task ran ({r['unreachable']}): the folder is here but not there; "
+                          f"the Dask workers must read the sessions at the same absolute path (a shared file system)"
+                          if s.is_dir() else f"the folder went away during the run ({r['error']})")
+            failed.append({"path": str(s), "session_id": None, "reason": reason})
             continue
         by_id.setdefault(r["session"]["session_id"], []).append(h)
+    # Sessions claiming one id with different contents: a partial copy (some parts, a cut part)
+    # is listed once beside the intact one, which is analysed; two intact ones that differ fail.
     good: list[tuple[str, Path, dict]] = []
     for h, s in order:
         r = results[h]
-        if "error" in r:
+        if "error" in r or by_id[r["session"]["session_id"]][0] != h:
             continue
         sid = r["session"]["session_id"]
-        if len(by_id[sid]) > 1:
-            others = [str(by_content[o]) for o in by_id[sid] if o != h]
-            reason = f"session id {sid} is also the id of {', '.join(others)}, whose content differs"
-            log.warning("%s: %s", s, reason)
-            failed.append({"path": str(s), "session_id": sid, "reason": reason})
+        members = [{"h": o, "path": by_content[o], "result": results[o], "parts": part_sets[o]} for o in by_id[sid]]
+        if len(members) == 1:
+            good.append((h, s, r))
             continue
-        good.append((h, s, r))
+        best, copies = choose_intact(members)
+        if best is None:
+            paths_ = ", ".join(str(m["path"]) for m in members)
+            reason = f"session id {sid} is claimed by {len(members)} folders whose content differs and none is a part of another: {paths_}"
+            log.warning("%s", reason)
+            failed.extend({"path": str(m["path"]), "session_id": sid, "reason": reason, "logged": True} for m in members)
+            continue
+        good.append((best["h"], best["path"], best["result"]))
+        for m, why in copies:
+            log.warning("%s: a partial copy of session %s (%s %s): the intact one analysed", m["path"], sid, why, best["path"])
+            duplicates.append({"path": str(m["path"]), "same_as": str(best["path"]), "kind": "partial_copy",
+                               "session_id": sid, "reason": f"{why} {best['path']}"})
     good.sort(key=lambda g: (g[2]["session"]["start_utc"], g[2]["session"]["session_id"]))
     for f in failed:
-        log.warning("%s: failed: %s", f["path"], f["reason"])
+        if not f.pop("logged", False):
+            log.warning("%s: failed: %s", f["path"], f["reason"])
+    damaged = [{"session_id": r["session"]["session_id"], "path": str(s), **r.get("damage", {})}
+               for _, s, r in good if r["session"].get("damaged")]
+    for d in damaged:
+        msg = f"{d['path']}: session {d['session_id']} is damaged: {'; '.join(d.get('reasons', []))} (analysed as read)"
+        log.warning("%s", msg)
+        warnings.append(msg)
     rows = {t: [row for _, _, r in good for row in r[t]] for t in TABLES}
     counts = {t: write_dataset(rows[t], out / t) for t in TABLES}
     sessions = []
@@ -660,20 +954,18 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
     counts["compare_bins"] = _write_table(cb, out / "compare_bins.parquet")
     counts["compare_km"] = _write_table(ck, out / "compare_km.parquet")
     counts["mode_drift"] = _write_table(drift_rows, out / "mode_drift.parquet")
-    # Cached results of sessions no longer in the campaign are dropped (the recordings are the data).
-    keep = {f"{keys[h]}{ext}" for h, _, _ in good for ext in (".json", ".npz")}
-    for q in [*cache.glob("*.json"), *cache.glob("*.npz")]:
-        if q.name != "hashes.json" and q.name not in keep:
-            q.unlink()
-    live = {str(p.resolve()) for _, s in order for p in _parts(s)}
-    _dump_json({k: v for k, v in known.items() if k.split("|")[0] in live}, hashes_path)
-    # The pooled identification costs seconds on a large campaign: reused while the sessions are the same.
-    pooled_key = hashlib.blake2b(" ".join(sorted(keys[h] for h, _, _ in good)).encode(), digest_size=16).hexdigest()
-    previous = _load_json(out / SUMMARY)
-    if previous.get("pooled_key") == pooled_key and isinstance(previous.get("pooled_modes"), list):
-        pooled = previous["pooled_modes"]
+    # The pooled identification costs seconds on a large campaign: cached by the sessions' keys.
+    pooled_key = "pooled-" + hashlib.blake2b(" ".join(sorted(keys[h] for h, _, _ in good)).encode(),
+                                             digest_size=16).hexdigest()
+    pooled_doc = _load_json(cache / f"{pooled_key}.json")
+    if isinstance(pooled_doc.get("pooled_modes"), list):
+        pooled = pooled_doc["pooled_modes"]
+        _touch(cache / f"{pooled_key}.json")
     else:
         pooled = pooled_modes([r for _, _, r in good], cfg)
+        _dump_json({"pooled_modes": pooled}, cache / f"{pooled_key}.json")
+    # Old entries stay (switching a setting back finds them), within the cache's bound.
+    prune_cache(cache, {keys[h] for h, _ in order} | {pooled_key}, options.cache_max_bytes)
     from gps.route import Route
 
     route = Route()
@@ -692,6 +984,7 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
         "cached": [s["session_id"] for s in sessions if s["status"] == "cached"],
         "failed": failed,
         "duplicates": duplicates,
+        "damaged": damaged,
         "warnings": warnings,
         "tables": {t: {"path": t if t in TABLES else f"{t}.parquet", "rows": n, "partitioned_by": "session_id" if t in TABLES else None}
                    for t, n in counts.items()},
@@ -762,7 +1055,7 @@ def campaign_report_html(folder: str | Path) -> str:
              f"{summary['written_utc']}; modes: {html.escape(summary.get('modes_source', ''))}.</p>",
              "<h2>Sessions</h2>",
              _html_table(summary["sessions"], ["session_id", "label", "start_utc", "direction", "km_start", "km_end",
-                                               "duration_s", "sequences", "clean_sequences", "status"], {"km_start": ".1f", "km_end": ".1f", "duration_s": ".0f"}),
+                                               "duration_s", "sequences", "clean_sequences", "status", "damage"], {"km_start": ".1f", "km_end": ".1f", "duration_s": ".0f"}),
              "<h2>Per speed bin across sessions</h2><p>Median over the sessions of each session's bin value, and its "
              "spread (sample standard deviation across sessions).</p>"]
     for direction in sorted({r["direction"] for r in cb}, key=lambda x: (x != "all", x)):
@@ -772,16 +1065,27 @@ def campaign_report_html(folder: str | Path) -> str:
                                   "rms_wb_ms2", "rms_wb_ms2_spread", "cc_z_max", "bounce_hz", "bounce_hz_spread",
                                   "bending_hz", "bending_hz_spread", "bending_damping", "bending_damping_spread"]))
     parts.append("<h2>Modes over the campaign</h2>")
-    parts.append(_html_table(summary.get("pooled_modes", []), ["name", "frequency_hz", "damping_ratio", "prominence_db",
-                                                               "sessions", "sequences", "identified"]))
-    parts.append("<h3>Drift over dates</h3>")
+    parts.append("<p>Pooled per direction of travel (a mode that differs between directions is not one peak).</p>")
+    parts.append(_html_table(summary.get("pooled_modes", []), ["direction", "name", "frequency_hz", "frequency_ci",
+                                                               "damping_ratio", "damping_ratio_ci", "sessions",
+                                                               "sequences", "identified", "reason"]))
+    parts.append("<h3>Drift over dates</h3><p>" + html.escape(DRIFT_MODEL) + ".</p>")
     parts.append(_html_table([{"name": k, **v} for k, v in summary.get("mode_drift", {}).items()],
-                             ["name", "sessions", "frequency_hz_mean", "frequency_hz_spread", "hz_per_day", "hz_per_day_se"]))
+                             ["name", "sessions", "directions", "frequency_hz_mean", "frequency_hz_spread", "hz_per_day",
+                              "hz_per_day_se", "hz_per_day_ci", "drift_detected"]))
+    parts.append(_html_table([{"name": k, "direction": d, **e} for k, v in summary.get("mode_drift", {}).items()
+                              for d, e in v.get("by_direction", {}).items()],
+                             ["name", "direction", "sessions", "frequency_hz_mean", "frequency_hz_spread", "hz_per_day",
+                              "hz_per_day_se", "drift_detected"]))
     parts.append(_html_table(drift, ["name", "date", "session_id", "direction", "frequency_hz", "frequency_ci",
                                      "damping_ratio", "damping_ratio_ci", "sequences"]))
     parts.append(f"<h2>Along the route (cells of {summary['route']['km_cell_km']:g} km)</h2>")
     parts.append(_html_table(ck, ["km_from", "km_to", "direction", "sessions", "sequences", "speed_kmh", "rms_ms2",
                                   "rms_ms2_spread", "rms_wb_ms2", "rms_wb_ms2_spread"]))
+    if summary.get("damaged"):
+        parts.append("<h2>Damaged sessions (analysed as read)</h2>")
+        parts.append(_html_table([{**d, "reasons": "; ".join(d.get("reasons", []))} for d in summary["damaged"]],
+                                 ["session_id", "path", "reasons", "exit_status"]))
     if summary["failed"]:
         parts.append("<h2>Failed sessions</h2>")
         parts.append(_html_table(summary["failed"], ["path", "session_id", "reason"]))

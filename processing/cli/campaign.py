@@ -18,17 +18,24 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="campaign folder (created, or reused when it is one)")
     p.add_argument("--scheduler", default="", metavar="ADDRESS", help="tcp://HOST:PORT of an existing Dask scheduler "
                    "(workers must read the session paths); default: a local cluster on this machine's cores")
+    p.add_argument("--dashboard", default="", metavar="HOST:PORT", help="serve the local cluster's Dask dashboard "
+                   "there (needs bokeh; e.g. 127.0.0.1:8787); default: none, and the cluster listens on 127.0.0.1 only")
     p.add_argument("--json", action="store_true", help="print the summary as JSON (docs/analysis.md, Campaigns)")
     add_analysis_options(p)  # its --jobs: the local cluster's workers
     p.set_defaults(func=cmd_campaign)
 
 
 def cmd_campaign(args) -> int:
-    from processing.campaign.run import SUMMARY, CampaignOptions, _finite, run_campaign
+    from processing.campaign.run import SUMMARY, CampaignOptions, SchedulerLost, _finite, run_campaign
 
     cfg = analysis_config(args)
-    options = CampaignOptions(jobs=args.jobs or 0, scheduler=args.scheduler, progress=not args.json)
-    summary = run_campaign(args.paths, args.out, cfg, options)
+    options = CampaignOptions(jobs=args.jobs or 0, scheduler=args.scheduler, progress=not args.json,
+                              dashboard=args.dashboard)
+    try:
+        summary = run_campaign(args.paths, args.out, cfg, options)
+    except SchedulerLost as exc:  # the work ran and failed (exit 1), not bad input
+        print(f"carbody: error: {exc}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(_finite(summary), indent=1, ensure_ascii=False, allow_nan=False))
     else:
@@ -36,7 +43,8 @@ def cmd_campaign(args) -> int:
               f"({len(summary['analysed'])} analysed, {len(summary['cached'])} cached, {len(summary['failed'])} failed)")
         for s in summary["sessions"]:
             km = "" if s["km_start"] is None else f", km {s['km_start']:.1f} → {s['km_end']:.1f}"
-            print(f"  {s['session_id']}  {s['start_utc']}  {s['direction']}{km}  {s['sequences']} sequences  {s['status']}")
+            damaged = "  DAMAGED: " + s["damage"] if s.get("damaged") else ""
+            print(f"  {s['session_id']}  {s['start_utc']}  {s['direction']}{km}  {s['sequences']} sequences  {s['status']}{damaged}")
         for f in summary["failed"]:
             print(f"  failed: {f['path']}: {f['reason']}")
     print(f"written to {summary['folder']}: {', '.join(summary['tables'])}, {SUMMARY}", file=sys.stderr if args.json else sys.stdout)

@@ -4,14 +4,10 @@ the same dataset, bad input is one line each."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
-import os
 import shutil
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,49 +18,20 @@ pa = pytest.importorskip("pyarrow")
 pytest.importorskip("distributed")
 import pyarrow.parquet as pq
 
-from gps.route import BUCHAREST_CONSTANTA, Route, SpeedProfile
-from logger.config import load_config
-from logger.recorder import Recorder
-from logger.simulate import SimulatedTrain
+from gps.route import BUCHAREST_CONSTANTA, Route
 from processing.cli import main
 
-ROOT = Path(__file__).resolve().parents[3]
-DURATION_S = 70.0  # three full 20-s sequences and a short one: enough rows, seconds to record
-
-
-def _record(out: Path, simulated_config, start_utc: str, direction: str, seed: int) -> Path:
-    """A fast simulated session through the real recorder, outbound or in the return direction
-    (the simulator's own ``simulation.direction`` when it has it, else the route reversed)."""
-    sim_fields = {f.name for f in dataclasses.fields(simulated_config().simulation)}
-    changes = {"start_utc": start_utc, "seed": seed, "waveform": "two-resonance"}
-    profile = None
-    if "direction" in sim_fields:
-        changes["direction"] = direction
-    elif direction == "return":
-        profile = SpeedProfile.build(Route(tuple(reversed(BUCHAREST_CONSTANTA))))
-    cfg = simulated_config(simulation=changes)
-    train = SimulatedTrain(cfg, fast=True, profile=profile, duration_s=DURATION_S)
-    rec = Recorder(cfg, out, train, train.gps_source(), clock=train.clock, queue_maxsize=64, fsync_interval_s=1.0,
-                   config_bytes=load_config(None)[1])
-    rec.run(duration_s=DURATION_S)
-    return out
-
-
-@pytest.fixture(scope="module")
-def sessions(tmp_path_factory, simulated_config):
-    root = tmp_path_factory.mktemp("campaign_sessions")
-    plan = [("2024-06-14T06:30:00Z", "outbound", 1), ("2024-06-15T06:30:00Z", "outbound", 2),
-            ("2024-06-15T16:00:00Z", "return", 3), ("2024-06-16T06:30:00Z", "outbound", 4)]
-    out = {}
-    for i, (start, direction, seed) in enumerate(plan):
-        out[i] = (_record(root / "runs" / f"run{i}", simulated_config, start, direction, seed), direction)
-    return out
-
-
 def _campaign(capsys, *args) -> tuple[int, dict]:
+    code, summary, _ = _campaign_err(capsys, *args)
+    return code, summary
+
+
+def _campaign_err(capsys, *args) -> tuple[int, dict, str]:
+    """(exit status, the --json summary or {}, stderr) of one ``carbody campaign``."""
     code = main(["campaign", *map(str, args), "--json", "--jobs", "1"])
-    text = capsys.readouterr().out
-    return code, json.loads(text) if text.strip().startswith("{") else {}
+    captured = capsys.readouterr()
+    text = captured.out
+    return code, json.loads(text) if text.strip().startswith("{") else {}, captured.err
 
 
 def _analyse_json(capsys, path) -> dict:
@@ -95,7 +62,7 @@ def test_three_sessions_equal_their_own_analysis_then_only_the_fourth(sessions, 
     paths = [sessions[i][0] for i in range(3)]
     code, summary = _campaign(capsys, *paths, "--out", out)
     assert code == 0, summary
-    assert summary["schema_version"] == 1 and summary["failed"] == [] and summary["cached"] == []
+    assert summary["schema_version"] == 2 and summary["failed"] == [] and summary["cached"] == []
     assert len(summary["analysed"]) == 3
     seq = pq.read_table(out / "sequences")
     assert "session_id" in seq.column_names
@@ -148,15 +115,18 @@ def test_three_sessions_equal_their_own_analysis_then_only_the_fourth(sessions, 
         assert math.isclose(r["rms_ms2"], float(np.median(own_vals)), rel_tol=1e-12)
         if len(own_vals) > 1:
             assert math.isclose(r["rms_ms2_spread"], float(np.std(own_vals, ddof=1)), rel_tol=1e-9)
-    # pooled identification over the campaign: every session's modal sequences together, with intervals
-    pooled = {m["name"]: m for m in summary["pooled_modes"]}
-    assert set(pooled) == {"bounce", "bending"} and pooled["bounce"]["sessions"] == 3
-    if "frequency_ci" in pooled["bounce"]:  # processing.analysis.modal on this carbody
-        assert pooled["bounce"]["sequences"] == sum(m["sequences"] for m in pq.read_table(out / "modes").to_pylist()
-                                                    if m["name"] == "bounce")
-        if pooled["bounce"]["identified"]:
-            lo, hi = pooled["bounce"]["frequency_ci"]
-            assert lo <= pooled["bounce"]["frequency_hz"] <= hi and 1.5 < pooled["bounce"]["frequency_hz"] < 2.0
+    # pooled identification over the campaign, per direction: each direction's sessions' modal sequences
+    modes_rows = pq.read_table(out / "modes").to_pylist()
+    for m in summary["pooled_modes"]:
+        assert m["direction"] in ("outbound", "return") and m["name"] in ("bounce", "bending")
+        assert "long segments where" not in m["method"] and f"{m['direction']} session" in m["method"]
+        assert m["sessions"] == sum(1 for s in summary["sessions"] if s["direction"] == m["direction"])
+        assert m["sequences"] == sum(r["sequences"] for r in modes_rows if r["name"] == m["name"]
+                                     and r["direction"] == m["direction"])
+        if m["identified"] and m["name"] == "bounce" and m["frequency_ci"]:
+            lo, hi = m["frequency_ci"]
+            assert lo <= m["frequency_hz"] <= hi and 1.5 < m["frequency_hz"] < 2.0
+    assert {m["direction"] for m in summary["pooled_modes"]} == {"outbound", "return"}
     # the campaign page
     assert main(["report", "--campaign", str(out), "--out", str(tmp_path / "page")]) == 0
     page = (tmp_path / "page" / "report.html").read_text(encoding="utf-8")
@@ -182,52 +152,39 @@ def test_three_sessions_equal_their_own_analysis_then_only_the_fourth(sessions, 
     assert len(pd.read_parquet(out / "sequences")) == pq.read_table(out / "sequences").num_rows == len(_rows(out, "sequences"))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_port(port: int, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.2)
-    raise AssertionError(f"the dask scheduler did not listen on {port} within {timeout_s} s")
-
-
-def test_external_scheduler_gives_the_same_dataset(sessions, tmp_path, capsys):
-    dask_cli = Path(sys.executable).with_name("dask")
-    if not dask_cli.exists():
-        pytest.skip("the dask command is not installed beside this Python")
+def test_external_scheduler_gives_the_same_dataset_and_names_a_path_its_worker_cannot_see(sessions, tmp_path, capsys,
+                                                                                          dask_procs):
+    """The same dataset through a `dask scheduler` + `dask worker` pair; a session the worker cannot
+    see (its folder hidden in the worker's own mount namespace) is reported as that, not as a
+    missing file, and the others are analysed."""
     paths = [sessions[i][0] for i in range(3)]
     local = tmp_path / "local"
     assert _campaign(capsys, *paths, "--out", local)[0] == 0
-    port = _free_port()
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    hidden = None
+    if dask_procs.can_hide_a_folder(tmp_path):
+        hidden = tmp_path / "only-here"
+        shutil.copytree(sessions[3][0], hidden / "run3")
+    port = dask_procs.free_port()
     procs = []
     try:
-        procs.append(subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                       "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        _wait_port(port, 60)
-        procs.append(subprocess.Popen([str(dask_cli), "worker", f"tcp://127.0.0.1:{port}", "--nthreads", "1",
-                                       "--nworkers", "1", "--no-dashboard"], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(dask_procs.start_scheduler(port))
+        procs.append(dask_procs.start_worker(port, hide=hidden))
         remote = tmp_path / "remote"
-        code, summary = _campaign(capsys, *paths, "--out", remote, "--scheduler", f"tcp://127.0.0.1:{port}")
-        assert code == 0, summary
-        assert summary["executor"]["kind"] == "scheduler" and len(summary["analysed"]) == 3
+        extra = [hidden / "run3"] if hidden else []
+        code, summary, err = _campaign_err(capsys, *paths, *extra, "--out", remote, "--scheduler", f"tcp://127.0.0.1:{port}")
     finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        dask_procs.stop(procs)
+    assert summary["executor"]["kind"] == "scheduler" and len(summary["analysed"]) == 3, summary
+    if hidden is not None:
+        assert code == 1
+        (f,) = summary["failed"]
+        assert f["path"] == str(hidden / "run3")
+        assert "not readable where the task ran" in f["reason"] and "same absolute path" in f["reason"], f
+        assert "No such file" not in f["reason"]
+        lines = [ln for ln in err.splitlines() if str(hidden) in ln]
+        assert len(lines) == 1 and "not readable where the task ran" in lines[0], err
+    else:
+        assert code == 0
     for table in ("sequences", "bins", "modes", "comfort_zones"):
         a, b = _rows(local, table), _rows(remote, table)
         assert len(a) == len(b), table
@@ -235,6 +192,12 @@ def test_external_scheduler_gives_the_same_dataset(sessions, tmp_path, capsys):
             assert x.keys() == y.keys()
             for k in x:
                 assert _close(x[k], y[k]), (table, k, x[k], y[k])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def test_bad_input_one_line_each(sessions, tmp_path, capsys):
@@ -259,30 +222,65 @@ def test_bad_input_one_line_each(sessions, tmp_path, capsys):
     assert main(["campaign", str(good), "--out", str(other)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert (other / "notes.txt").read_text() == "mine"
-    # a copy (listed once, warned), a damaged session (failed, the campaign completes),
-    # two different sessions with one id (both failed)
+    # garbage in a part folder: failed, the campaign completes
     tree = tmp_path / "tree"
-    shutil.copytree(good, tree / "a" / "run0")
-    shutil.copytree(good, tree / "b" / "run0-copy")
     damaged = tree / "damaged"
     damaged.mkdir(parents=True)
     (damaged / "part-0000.mcap").write_bytes(b"not an mcap file at all")
-    twin = tree / "twin"
-    shutil.copytree(good, twin)
-    part = sorted(twin.glob("part-*.mcap"))[0]
-    data = bytearray(part.read_bytes())
-    part.write_bytes(bytes(data[: len(data) // 2]))  # cut short: same session id, other content
     out = tmp_path / "c2"
-    code = main(["campaign", str(tree), "--out", str(out), "--json", "--jobs", "1"])
-    captured = capsys.readouterr()
-    summary = json.loads(captured.out)
-    assert code == 1
-    assert len(summary["duplicates"]) == 1 and "listed once" in captured.err
+    code = main(["campaign", str(tree), str(good), "--out", str(out), "--json", "--jobs", "1"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 1 and len(summary["sessions"]) == 1
     failed = {Path(f["path"]).name: f["reason"] for f in summary["failed"]}
     assert "damaged" in failed and "not an MCAP file" in failed["damaged"]
-    assert "twin" in failed and "also the id of" in failed["twin"]
-    assert len(summary["sessions"]) == 0 or all(Path(s["path"]).name != "twin" for s in summary["sessions"])
     assert (out / "campaign.json").exists()
+
+
+def _cut(part: Path, fraction: float) -> None:
+    data = part.read_bytes()
+    part.write_bytes(data[: int(len(data) * fraction)])
+
+
+def test_copies_partial_copies_and_damaged_sessions(sessions, tmp_path, capsys):
+    """An identical copy is listed once; a partial copy of a session in another folder (same id,
+    a part cut short) is reported once and the intact one analysed from its cache (which
+    survives); a damaged session with an id of its own is analysed as read and flagged."""
+    good = sessions[0][0]
+    tree = tmp_path / "tree"
+    shutil.copytree(good, tree / "a" / "run0")
+    out = tmp_path / "camp"
+    code, first = _campaign(capsys, tree / "a" / "run0", "--out", out)
+    assert code == 0 and len(first["analysed"]) == 1
+    key = first["sessions"][0]["cache_key"]
+    shutil.copytree(good, tree / "b" / "run0-copy")
+    twin = tree / "twin"  # a partial copy: the same session id, its part cut short
+    shutil.copytree(good, twin)
+    _cut(sorted(twin.glob("part-*.mcap"))[0], 0.5)
+    cut = tree / "cut"  # a session copied short from a field laptop, with no intact copy here
+    shutil.copytree(sessions[1][0], cut)
+    _cut(sorted(cut.glob("part-*.mcap"))[-1], 0.6)
+    code, summary, err = _campaign_err(capsys, tree, "--out", out)
+    assert code == 0, summary
+    by_path = {s["path"]: s for s in summary["sessions"]}
+    assert set(by_path) == {str(tree / "a" / "run0"), str(cut)}
+    assert by_path[str(tree / "a" / "run0")]["status"] == "cached" and (out / ".cache" / f"{key}.json").exists()
+    assert summary["failed"] == []
+    dup = {Path(d["path"]).name: d for d in summary["duplicates"]}
+    assert set(dup) == {"run0-copy", "twin"}
+    assert dup["run0-copy"]["kind"] == "identical" and dup["twin"]["kind"] == "partial_copy"
+    assert dup["twin"]["same_as"] == str(tree / "a" / "run0") and "cut short" in dup["twin"]["reason"]
+    twin_lines = [ln for ln in err.splitlines() if str(twin) in ln]
+    assert len(twin_lines) == 1 and "partial copy" in twin_lines[0] and "intact one analysed" in twin_lines[0], err
+    # the damaged one: flagged in campaign.json, sessions.parquet and one warning line
+    s = by_path[str(cut)]
+    assert s["damaged"] is True and "cut short or not closed" in s["damage"] and s["exit_status"] == "unknown (not closed)"
+    (d,) = summary["damaged"]
+    assert d["path"] == str(cut) and d["cut_parts"] == [sorted(cut.glob("part-*.mcap"))[-1].name]
+    assert sum(str(cut) in ln and "damaged" in ln for ln in err.splitlines()) == 1
+    intact = by_path[str(tree / "a" / "run0")]
+    assert intact["damaged"] is False and intact["damage"] is None and intact["exit_status"] == "success"
+    table = {r["path"]: r for r in pq.read_table(out / "sessions.parquet").to_pylist()}
+    assert table[str(cut)]["damaged"] is True and table[str(tree / "a" / "run0")]["damaged"] is False
 
 
 def test_route_km_direction_and_mode_drift_arithmetic():
