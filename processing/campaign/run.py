@@ -889,6 +889,9 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
     live = {str(p.resolve()) for d in seen_dirs if d.is_dir() for p in _parts(d)}
     try:
         fresh, executor = run_tasks([(keys[h], str(s.resolve())) for h, s in todo], cfg, options, on_result=keep)
+    except SchedulerLost:
+        folder.finish()  # a campaign folder still (its cache is the next run's start); the tables stay as they were
+        raise
     finally:
         _dump_json({k: v for k, v in known.items() if k.split("|")[0] in live}, hashes_path)
     for h, s in todo:
