@@ -413,13 +413,18 @@ class _QuietDistributed:
 
 
 def _lost(exc: BaseException, client) -> bool:
-    """Whether a task's exception is the scheduler's loss (the client cancels every pending future
-    with reason ``scheduler-connection-lost``) rather than the task's own failure."""
+    """Whether a task's exception is the scheduler's loss rather than the task's own failure: the
+    client cancels every pending future (reason ``scheduler-connection-lost``), and a result being
+    fetched when the connection broke raises CommClosedError (no task raises either)."""
     from concurrent.futures import CancelledError
 
-    if not isinstance(exc, CancelledError):
-        return False
-    return getattr(exc, "reason", "") == "scheduler-connection-lost" or getattr(client, "status", "running") != "running"
+    try:
+        from distributed.comm.core import CommClosedError
+    except ImportError:  # pragma: no cover - the module moved
+        CommClosedError = ()  # type: ignore[assignment,misc]
+    if isinstance(exc, (CancelledError, CommClosedError)):
+        return True
+    return getattr(client, "status", "running") not in ("running", "newly-created")
 
 
 def run_tasks(tasks: list[tuple[str, str]], cfg: AnalysisConfig, options: CampaignOptions,
@@ -473,9 +478,11 @@ def run_tasks(tasks: list[tuple[str, str]], cfg: AnalysisConfig, options: Campai
                         log.debug("closing %s: %s", type(closing).__name__, exc)
     if lost is not None:
         where = options.scheduler or "(local cluster)"
-        raise SchedulerLost(f"Dask scheduler {where} lost during the run: {len(out)} of {len(tasks)} sessions "
-                            f"analysed (kept in the cache), {len(tasks) - len(out)} not; run the campaign again "
-                            f"to finish them")
+        done = sum("error" not in r for r in out.values())
+        failed = len(out) - done
+        raise SchedulerLost(f"Dask scheduler {where} lost during the run: {done} of {len(tasks)} sessions "
+                            f"analysed (kept in the cache), " + (f"{failed} failed, " if failed else "")
+                            + f"{len(tasks) - len(out)} not; run the campaign again to finish them")
     return out, info
 
 
@@ -700,7 +707,7 @@ def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
     f = np.asarray(usable[0]["frequencies_hz"])
     if any(len(r["frequencies_hz"]) != len(f) or not np.allclose(r["frequencies_hz"], f) for r in usable):
         return []
-    out = []
+    out: list[dict] = []
     for direction in sorted({r["session"]["direction"] for r in usable}):
         group = [r for r in usable if r["session"]["direction"] == direction
                  and r.get("modal_psds") is not None and len(r["modal_psds"])]
@@ -1058,7 +1065,8 @@ def campaign_report_html(folder: str | Path) -> str:
              f"{summary['written_utc']}; modes: {html.escape(summary.get('modes_source', ''))}.</p>",
              "<h2>Sessions</h2>",
              _html_table(summary["sessions"], ["session_id", "label", "start_utc", "direction", "km_start", "km_end",
-                                               "duration_s", "sequences", "clean_sequences", "status", "damage"], {"km_start": ".1f", "km_end": ".1f", "duration_s": ".0f"}),
+                                               "duration_s", "sequences", "clean_sequences", "status", "damage"],
+                         {"km_start": ".1f", "km_end": ".1f", "duration_s": ".0f"}),
              "<h2>Per speed bin across sessions</h2><p>Median over the sessions of each session's bin value, and its "
              "spread (sample standard deviation across sessions).</p>"]
     for direction in sorted({r["direction"] for r in cb}, key=lambda x: (x != "all", x)):

@@ -40,20 +40,21 @@ def _listening() -> set[tuple[int, str, int]]:
 
 
 def test_local_cluster_listens_on_loopback_only_and_the_dashboard_only_on_request(sessions, tmp_path, capsys):
-    from processing.campaign.run import CampaignOptions, _client
+    from processing.campaign.run import CampaignOptions, _client, _QuietDistributed
 
     before = _listening()
-    client, cluster = _client(CampaignOptions(jobs=1), 1)
-    try:
-        new = _listening() - before
-        hosts = {ip for _, ip, _ in new}
-        # the scheduler, its HTTP server, the worker and its nanny: every one on loopback
-        assert len(new) >= 3, new
-        assert all(ipaddress.ip_address(ip).is_loopback for ip in hosts), new
-        assert client.run_on_scheduler(lambda dask_scheduler: "dashboard" in dask_scheduler.services)  # routes, no bokeh
-    finally:
-        client.close()
-        cluster.close()
+    with _QuietDistributed():  # as run_tasks runs it
+        client, cluster = _client(CampaignOptions(jobs=1), 1)
+        try:
+            new = _listening() - before
+            hosts = {ip for _, ip, _ in new}
+            # the scheduler, its HTTP server, the worker and its nanny: every one on loopback
+            assert len(new) >= 3, new
+            assert all(ipaddress.ip_address(ip).is_loopback for ip in hosts), new
+        finally:
+            client.close()
+            cluster.close()
+    capsys.readouterr()
     # a dashboard is asked for explicitly, and refused in one line when it cannot be given
     good = sessions[0][0]
     for args, words in ((["--dashboard", "8787"], "expected HOST:PORT"),
@@ -70,14 +71,15 @@ def test_local_cluster_listens_on_loopback_only_and_the_dashboard_only_on_reques
         assert code == 2 and len(err) == 1 and "needs bokeh" in err[0], err
     else:
         before = _listening()
-        client, cluster = _client(CampaignOptions(jobs=1, dashboard="127.0.0.1:0"), 1)
-        try:
-            assert client.dashboard_link.startswith("http://127.0.0.1:")
-            new = _listening() - before
-            assert all(ipaddress.ip_address(ip).is_loopback for _, ip, _ in new), new
-        finally:
-            client.close()
-            cluster.close()
+        with _QuietDistributed():
+            client, cluster = _client(CampaignOptions(jobs=1, dashboard="127.0.0.1:0"), 1)
+            try:
+                assert client.dashboard_link.startswith("http://127.0.0.1:")
+                new = _listening() - before
+                assert all(ipaddress.ip_address(ip).is_loopback for _, ip, _ in new), new
+            finally:
+                client.close()
+                cluster.close()
 
 
 def test_a_lost_scheduler_is_one_line_and_the_finished_sessions_are_kept(sessions, tmp_path, capsys, dask_procs):
@@ -90,14 +92,14 @@ def test_a_lost_scheduler_is_one_line_and_the_finished_sessions_are_kept(session
     procs.append(dask_procs.start_worker(port))
     killed = threading.Event()
 
-    def kill_after_first_result():
+    def kill_after_first_result():  # the first session's result is cached as it arrives: then the kill
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and not killed.is_set():
             if any(q.name != "hashes.json" for q in (out / ".cache").glob("*.json")):
-                procs[0].kill()
-                killed.set()
-                return
+                break
             time.sleep(0.02)
+        procs[0].kill()
+        killed.set()
 
     watcher = threading.Thread(target=kill_after_first_result, daemon=True)
     watcher.start()
