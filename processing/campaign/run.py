@@ -289,6 +289,7 @@ def analyse_session(path: str, cfg: AnalysisConfig, options: CampaignOptions = C
         out: dict[str, Any] = {"error": " ".join(msg.split()) or type(exc).__name__}
         if isinstance(exc, FileNotFoundError):
             out["unreachable"] = _worker_name()
+            out["missing"] = str(exc.filename or path)
         return out
     damage = recording_damage(rec)
     sid = a.session.get("session_id", "") or Path(path).name
@@ -896,8 +897,8 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
     live = {str(p.resolve()) for d in seen_dirs if d.is_dir() for p in _parts(d)}
     try:
         fresh, executor = run_tasks([(keys[h], str(s.resolve())) for h, s in todo], cfg, options, on_result=keep)
-    except SchedulerLost:
-        folder.finish()  # a campaign folder still (its cache is the next run's start); the tables stay as they were
+    except BaseException:  # a lost scheduler, Ctrl-C: still a campaign folder, whose cache the next run starts from
+        folder.finish()  # (the tables and campaign.json stay those of the last complete run)
         raise
     finally:
         _dump_json({k: v for k, v in known.items() if k.split("|")[0] in live}, hashes_path)
@@ -912,7 +913,8 @@ def run_campaign(paths, out: str | Path, cfg: AnalysisConfig | None = None,
             if r.get("unreachable"):
                 reason = (f"not readable where the task ran ({r['unreachable']}): the folder is here but not there; "
                           f"the Dask workers must read the sessions at the same absolute path (a shared file system)"
-                          if s.is_dir() else f"the folder went away during the run ({r['error']})")
+                          if s.is_dir() and Path(r.get("missing") or s).exists()
+                          else f"a file went away during the run ({r['error']})")
             failed.append({"path": str(s), "session_id": None, "reason": reason})
             continue
         by_id.setdefault(r["session"]["session_id"], []).append(h)
