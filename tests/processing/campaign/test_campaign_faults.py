@@ -174,7 +174,7 @@ def test_modes_that_differ_by_direction_are_not_a_drift(by_direction, tmp_path, 
     # with the direction as a factor: no drift, and the return level 0.2 Hz above the outbound one
     assert bounce["drift_detected"] is False, bounce
     lo, hi = bounce["hz_per_day_ci"]
-    assert lo < 0 < hi and abs(bounce["hz_per_day"]) < 0.01, bounce
+    assert lo < 0 < hi and abs(bounce["hz_per_day"]) < 1.5 * bounce["hz_per_day_se"], bounce
     assert bounce["level_offsets_hz"]["return"] == pytest.approx(0.2, abs=0.06)
     assert bounce["by_direction"]["outbound"]["sessions"] == 4 and bounce["by_direction"]["return"]["sessions"] == 1
     assert bounce["by_direction"]["outbound"]["drift_detected"] is False
