@@ -7,12 +7,14 @@ speed order), are written once straight through ``logger.recorder.PartWriter`` i
 
 1. cold: every session analysed;
 2. warm: the same command again, everything from the cache (content hashes remembered);
-3. one more session added: only it analysed.
+3. one more session added: only it analysed;
+4. with ``--switch``: another setting (speed bins of 20 km/h), everything analysed again, then the
+   setting back: everything from the cache (old entries are kept by their full key).
 
 Issue 17's case is 50 sessions x 3 h at 2 kS/s with --jobs 2 (the default below); on a loaded
 machine a scaled run (e.g. --sessions 4 --hours 0.333) gives the per-session cost the fleet
 arithmetic in docs/analysis.md ("Campaigns") scales from.
-Usage: python benchmarks/bench_campaign.py [--sessions 50] [--hours 3] [--rate 2000] [--jobs 2]
+Usage: python benchmarks/bench_campaign.py [--sessions 50] [--hours 3] [--rate 2000] [--jobs 2] [--switch]
 """
 
 from __future__ import annotations
@@ -58,8 +60,10 @@ def main() -> int:
     ap.add_argument("--hours", type=float, default=3.0)
     ap.add_argument("--rate", type=float, default=2000.0)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--switch", action="store_true", help="also: another setting, then back (from the cache)")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
+    from processing.analysis.session import AnalysisConfig
     from processing.campaign.run import CampaignOptions, run_campaign
 
     tag = f"{args.hours:g}h-{args.rate:g}"
@@ -79,9 +83,13 @@ def main() -> int:
     if camp.exists():
         shutil.rmtree(camp)
     opts = CampaignOptions(jobs=args.jobs, progress=sys.stderr.isatty())
-    for step, given in (("cold", paths[:-1]), ("warm (all cached)", paths[:-1]), ("one added", paths)):
+    steps = [("cold", paths[:-1], None), ("warm (all cached)", paths[:-1], None), ("one added", paths, None)]
+    if args.switch:
+        other = AnalysisConfig(bin_width_kmh=20.0)
+        steps += [("another setting", paths, other), ("setting back", paths, None)]
+    for step, given, cfg in steps:
         t = time.perf_counter()
-        s = run_campaign([str(p) for p in given], camp, options=opts)
+        s = run_campaign([str(p) for p in given], camp, cfg, options=opts)
         wall = time.perf_counter() - t
         n = len(s["analysed"])
         per = wall * min(args.jobs, n) / n if n else 0.0  # the local cluster starts min(jobs, tasks) workers
