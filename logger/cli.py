@@ -75,7 +75,8 @@ def register(subparsers, waveform_factory: WaveformFactory | None = None,
                                           "another terminal).")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--simulate", action="store_true", help="simulated train: acceleration and GPS, no hardware")
-    src.add_argument("--daq", metavar="ADDRESS", help="'local' (NI-DAQmx driver) or grpc://HOST:PORT (NI gRPC Device Server)")
+    src.add_argument("--daq", metavar="ADDRESS", help="'local' (NI-DAQmx driver), grpc://HOST:PORT (NI gRPC Device Server) "
+                                                      "or sim:// (the fake NI-DAQmx in-process: a dry run of the NI path)")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (default: logger/default.toml)")
     p.add_argument("--out", metavar="SESSION_DIR", help="session folder to create (refused if it exists)")
     p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this many seconds of samples (inf: until stopped)")
@@ -119,6 +120,8 @@ def options_from_args(args) -> RecordOptions:
 
 
 def _overrides(cfg: RecordingConfig, opts: RecordOptions) -> RecordingConfig:
+    if opts.rate is not None and not (math.isfinite(opts.rate) and opts.rate > 0):
+        raise ConfigError(f"record: --rate must be a finite number > 0 (samples per second), got {opts.rate:g}")
     if opts.seed is not None:
         cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, seed=opts.seed))
     if opts.rate is not None:
@@ -270,7 +273,11 @@ def record(opts: RecordOptions, waveform_factory: WaveformFactory | None = None,
     if duration == math.inf:  # no planned end: until Ctrl-C, SIGTERM or the disk
         duration = None
     if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"record: --duration must be > 0 (seconds of samples; inf: until stopped), got {duration:g}")
+        raise ConfigError(f"record: --duration must be a finite number > 0 (seconds of samples; inf: until stopped), got {duration:g}")
+    block_s = cfg.daq.grpc_block_seconds if (opts.daq or "").startswith("grpc://") else cfg.daq.block_seconds
+    if duration is not None and duration < block_s:  # a recording holds at least one whole block (docs/cli.md)
+        raise ConfigError(f"record: --duration {duration:g} s is shorter than one block of samples ({block_s:g} s): "
+                          "give at least that")
     opts = dataclasses.replace(opts, duration=duration)
     out = Path(opts.out) if opts.out else default_session_dir(cfg)
     _check_live_target(opts, out)

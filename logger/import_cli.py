@@ -11,7 +11,8 @@ from . import ConfigError
 
 def register(sub) -> None:
     i = sub.add_parser("import", help="make a carbody session from another logger's acceleration file and an NMEA capture",
-                       description="Acceleration from CSV (one column per channel; a time column or --rate/--start) or "
+                       description="Acceleration from CSV (one column per channel; a time column or --rate/--start; "
+                                   "carbody's own export is recognised by its header and taken as it is) or "
                                    "NI TDMS (--channel), speed from an NMEA capture aligned by GPS UTC. The session starts "
                                    "at the data's first sample; its measurement chain, route and vehicle are what you give "
                                    "(options or --config), unknown otherwise. A time column is checked over the whole file.")
@@ -23,9 +24,9 @@ def register(sub) -> None:
     i.add_argument("--channel", action="append", default=[], metavar="NAME",
                    help="CSV column or TDMS channel ('group/channel' or 'channel') to import (repeatable; default all)")
     i.add_argument("--time-column", metavar="NAME", help="CSV column holding the sample time (s, or ISO 8601 UTC)")
-    i.add_argument("--gaps", choices=("refuse", "event"), default="refuse",
+    i.add_argument("--gaps", choices=("refuse", "event"), default=None,
                    help="a hole in the time column: refuse the file (default) or carry it as a GAP event of its exact length "
-                        "(never interpolated)")
+                        "(never interpolated; the default for carbody's own export, whose holes are the recording's gaps)")
     i.add_argument("--anti-bending-bars", choices=("fitted", "none", "unknown"), default="unknown",
                    help="does the car carry anti-bending bars (recorded as session.anti_bending_bars; the report compares without/with)")
     i.add_argument("--units", default="m/s^2", choices=["m/s^2", "g"], help="unit of the acceleration values")

@@ -75,6 +75,27 @@ def parse_iso_utc(text: str) -> int:
     return int(round(d.timestamp() * 1e6)) * 1000
 
 
+#: carbody's CSV export (processing/export.py): utc_s, sample_index, one NAME_ms2 per channel, speed_kmh, flags.
+EXPORT_UNIT_SUFFIX = "_ms2"
+
+
+def carbody_export_channels(path: Path) -> list[str] | None:
+    """The channel names of a CSV file written by ``carbody export`` (recognised by its header),
+    or None for any other file. Its ``speed_kmh`` and ``flags`` columns are not imported: the
+    speed is the analysis's own, derived from the recording's GPS (give its NMEA capture with
+    ``--nmea``), never a measured input; the flags are recomputed from the imported session."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            header = next(csv.reader(f), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return None
+    header = [c.strip() for c in header]
+    if (len(header) < 5 or header[:2] != ["utc_s", "sample_index"] or header[-2:] != ["speed_kmh", "flags"]
+            or not all(c.endswith(EXPORT_UNIT_SUFFIX) and len(c) > len(EXPORT_UNIT_SUFFIX) for c in header[2:-2])):
+        return None
+    return [c[:-len(EXPORT_UNIT_SUFFIX)] for c in header[2:-2]]
+
+
 def _safe_name(name: str, i: int) -> str:
     s = re.sub(r"[^A-Za-z0-9_-]+", "_", name.strip()).strip("_")
     return s or f"ch{i}"
@@ -540,16 +561,18 @@ class ImportOptions:
     positions_m: Mapping[str, float] = dataclasses.field(default_factory=dict)
     axes: Mapping[str, str] = dataclasses.field(default_factory=dict)
     polarities: Mapping[str, int] = dataclasses.field(default_factory=dict)
-    gaps: str = "refuse"  # or "event": a gap in the time column carried as a GAP event
+    # "refuse" or "event": a gap in the time column carried as a GAP event; None: refuse, except in
+    # carbody's own export (its gaps are the recording's GAP events, flagged after_gap): event.
+    gaps: str | None = None
     anti_bending_bars: str = "unknown"  # fitted | none | unknown (session.anti_bending_bars)
     progress: bool = True
 
     def __post_init__(self) -> None:
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise ConfigError(f"--rate must be > 0, got {self.rate_hz:g}")
+            raise ConfigError(f"--rate must be a finite number > 0 (samples per second), got {self.rate_hz:g}")
         if self.units not in ("m/s^2", "g"):
             raise ConfigError(f"--units must be m/s^2 or g, got {self.units!r}")
-        if self.gaps not in ("refuse", "event"):
+        if self.gaps not in (None, "refuse", "event"):
             raise ConfigError(f"--gaps must be refuse or event, got {self.gaps!r}")
         c = self.chain
         for name in ("sensitivity_mv_per_ms2", "range_ms2"):
@@ -614,13 +637,27 @@ def import_session(opts: ImportOptions) -> dict[str, str]:
     given_cfg, config_bytes = load_config(opts.config) if opts.config else (None, b"")
     start_ns = parse_iso_utc(opts.start) if opts.start else None
     scale = G_N if opts.units == "g" else 1.0
+    exported = None
     if path.suffix.lower() in (".tdms",):
         accel: AccelFile = TdmsAccel(path, list(opts.channels), opts.rate_hz, start_ns, scale)
     else:
+        exported = carbody_export_channels(path)
+        if exported is not None:  # carbody's own export: taken as it is (processing/export.py)
+            if opts.units != "m/s^2":
+                raise ConfigError(f"{path}: carbody's export is in m/s^2 (its *_ms2 columns): --units g does not apply")
+            opts = dataclasses.replace(opts, time_column=opts.time_column or "utc_s",
+                                       channels=tuple(opts.channels) or tuple(f"{c}_ms2" for c in exported),
+                                       gaps=opts.gaps or "event")
+            log.info("%s: carbody's own export: time column utc_s, channels %s", path, ", ".join(exported))
+            if opts.nmea is None:
+                log.warning("%s: its speed_kmh column is not imported (derived by the analysis, not measured): "
+                            "give the recording's NMEA capture with --nmea for speed", path.name)
         if opts.time_column is None and opts.rate_hz is None:
             raise ConfigError(f"{path}: give --rate HZ and --start ISO8601, or --time-column NAME")
         accel = CsvAccel(path, list(opts.channels), opts.time_column, opts.rate_hz, start_ns, scale,
                          allow_gaps=opts.gaps == "event", progress=opts.progress)
+        if exported is not None:  # the channels' own names, without the unit suffix
+            accel.names = [n[:-len(EXPORT_UNIT_SUFFIX)] if n.endswith(EXPORT_UNIT_SUFFIX) else n for n in accel.names]
     latency = (given_cfg or RecordingConfig()).gps.output_latency_s
     lines: list[RawLine] = []
     lost = sum(g.lost_samples for g in accel.gaps)

@@ -2,9 +2,12 @@
 
 Every command that writes checks its target *before* any work starts:
 
-- :func:`output_file` — one file (``replay --save``, ``export --out``): refused if it exists
-  (unless ``force``) or is a folder; written through :func:`atomic_write` (a temporary file beside
-  it, renamed at the end), so an interrupted command leaves the old file or none, never half.
+- :func:`output_file` — one file (``replay --save``, ``export --out``, ``model fit --out``,
+  ``model ... --plot``, ``record --live-save``): refused if it exists (unless ``force``) or is a
+  folder, or if its folder cannot be written (checked by creating and removing a probe file, so
+  the refusal comes before the work, and names the target, never a temporary file); written through
+  :func:`atomic_write` or :func:`atomic_path` (a temporary file beside it, renamed at the end), so
+  an interrupted command leaves the old file or none, never half.
 - :class:`OutputFolder` — a folder of files (``analyse --out``, ``report --out``, lab and
   campaign reports): refused if it exists and is not empty (unless ``force``). The folder keeps a
   manifest (``.carbody-output.json``: which command wrote which files); with ``force`` the files of
@@ -15,13 +18,19 @@ Every command that writes checks its target *before* any work starts:
 Neither ever accepts a target inside a session folder (a folder holding ``part-NNNN.mcap``) or the
 session folder itself: a session is never written to. ``record`` and ``import`` do not use this
 module's ``force``: a session is created new or refused (logger/recorder.py).
+
+One file-mode policy: every file carbody writes has the mode the user's umask gives a new file
+(``0o666 & ~umask``, e.g. 0644), whether it was written directly or through a temporary file
+(``tempfile.mkstemp`` creates 0600: :func:`temporary_beside` sets the umask's mode at once).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -62,6 +71,48 @@ def _refuse_session(path: Path, what: str) -> None:
         raise OutputRefused(f"{path}: {what} {where}; a session is never written to (write beside it)")
 
 
+_UMASK: int | None = None
+
+
+def file_mode() -> int:
+    """The mode a new file gets from the user's umask (``0o666 & ~umask``): the one file-mode
+    policy of carbody's outputs. The umask is read once (reading it means setting it)."""
+    global _UMASK
+    if _UMASK is None:
+        _UMASK = os.umask(0o022)
+        os.umask(_UMASK)
+    return 0o666 & ~_UMASK
+
+
+def _set_mode(path: str | Path) -> None:
+    if sys.platform == "win32":  # no POSIX modes: a new file's ACL comes from its folder
+        return
+    os.chmod(path, file_mode())
+
+
+def _existing_ancestor(p: Path) -> Path:
+    q = p.absolute()
+    while not q.exists() and q != q.parent:
+        q = q.parent
+    return q
+
+
+def check_writable(folder: str | Path, target: str | Path) -> None:
+    """Refuse (before any work) a target whose folder cannot be written: a probe file is made and
+    removed in ``folder`` (or the nearest folder above it that exists, where it would be created).
+    ``os.access`` is not used: it does not see ACLs, read-only mounts or Windows' folder rights."""
+    where = _existing_ancestor(Path(folder))
+    if not where.is_dir():
+        raise OutputRefused(f"{target}: {where} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".carbody-probe-", dir=where)
+    except OSError as exc:
+        raise OutputRefused(f"{target}: cannot write in {where} ({exc.strerror or exc})") from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(probe)
+
+
 def output_file(path: str | Path, *, force: bool = False, what: str = "the output") -> Path:
     """Check a file target before the work starts; returns it (its parent is created)."""
     p = Path(path)
@@ -72,21 +123,48 @@ def output_file(path: str | Path, *, force: bool = False, what: str = "the outpu
         raise OutputRefused(f"{p.parent}: is not a folder")
     if (p.exists() or p.is_symlink()) and not force:
         raise OutputRefused(f"{p}: already exists; use --force to replace it")
+    check_writable(p.parent, p)
     p.parent.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def _named_after(exc: OSError, tmp: str | Path, target: Path) -> OSError:
+    """An OSError about the temporary file, named after the target the user gave."""
+    if exc.filename is not None and str(exc.filename) == str(tmp):
+        return type(exc)(exc.errno or errno.EIO, exc.strerror or str(exc), str(target))
+    return exc
 
 
 @contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "wb", **kwargs) -> Iterator:
     """Open a temporary file beside ``path``; on success it replaces ``path`` in one rename, on an
     error (or Ctrl-C) it is removed and ``path`` is untouched."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
-    os.close(fd)
-    try:
-        with open(tmp, mode, **kwargs) as f:
+    with atomic_path(path) as tmp:
+        try:
+            f = open(tmp, mode, **kwargs)
+        except OSError as exc:
+            raise _named_after(exc, tmp, Path(path)) from None
+        with f:
             yield f
-        os.replace(tmp, p)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same suffix) for a library that writes by name
+    (``savefig``, ``scipy.io.savemat``, ``rr.save``, a TOML writer): on success it replaces
+    ``path`` in one rename, on an error (or Ctrl-C) it is removed and ``path`` is untouched. An
+    OSError about the temporary file is reported with ``path``'s name."""
+    p = Path(path)
+    try:
+        tmp = temporary_beside(p)
+    except OSError as exc:
+        raise OutputRefused(f"{p}: cannot write in {p.parent.absolute()} ({exc.strerror or exc})") from None
+    try:
+        try:
+            yield tmp
+            os.replace(tmp, p)
+        except OSError as exc:
+            raise _named_after(exc, tmp, p) from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -94,10 +172,12 @@ def atomic_write(path: str | Path, mode: str = "wb", **kwargs) -> Iterator:
 
 
 def temporary_beside(path: str | Path) -> Path:
-    """A temporary path in ``path``'s folder (same file system: the final rename is atomic)."""
+    """A temporary path in ``path``'s folder (same file system: the final rename is atomic), with
+    ``path``'s suffix and the umask's mode (:func:`file_mode`; mkstemp alone would give 0600)."""
     p = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part" + p.suffix, dir=p.parent)
     os.close(fd)
+    _set_mode(tmp)
     return Path(tmp)
 
 
@@ -112,6 +192,7 @@ class OutputFolder:
         if p.exists() and not p.is_dir():
             raise OutputRefused(f"{p}: exists and is not a folder")
         _refuse_session(p, f"the {command} folder")
+        check_writable(p, p)  # a read-only place is refused now, not after the work
         self.previous = self._read_manifest()
         self.reused = False
         if p.is_dir() and any(p.iterdir()):

@@ -101,7 +101,8 @@ def _add_common(p: argparse.ArgumentParser, *, plot: bool = True) -> None:
                    help=f"override one parameter (repeatable); bar parameters: {bar_param_help()} (bars.K accepts inf)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     if plot:
-        p.add_argument("--plot", metavar="FILE.png", help="also draw a figure (needs matplotlib)")
+        p.add_argument("--plot", metavar="FILE.png", help="also draw a figure (needs matplotlib; refused if FILE exists, unless --force)")
+        p.add_argument("--force", action="store_true", help="replace an existing --plot FILE")
 
 
 def _add_response(p: argparse.ArgumentParser, *, speed_default: str, spectrum: bool) -> None:
@@ -120,7 +121,7 @@ def _add_freq(p: argparse.ArgumentParser, fmin: float, fmax: float, n: int) -> N
 
 def add_model_commands(parser: argparse.ArgumentParser) -> None:
     """Add the eigen/frf/psd/rms sub-commands to ``parser``."""
-    sub = parser.add_subparsers(dest="model_command", metavar="{eigen,frf,psd,rms,bars-study,...}")
+    sub = parser.add_subparsers(dest="model_command", metavar="{" + ",".join(MODEL_COMMANDS) + "}")
     sub.required = True
     p = sub.add_parser("eigen", help="eigenfrequencies, damping ratios and mode names")
     _add_common(p, plot=False)
@@ -151,11 +152,47 @@ def add_model_commands(parser: argparse.ArgumentParser) -> None:
     from processing.cli import model_fit  # `model fit` (processing/model/fit.py)
 
     model_fit.register(sub)
+    for sp in sub.choices.values():  # every --plot through the output-safety helper (docs/cli.md)
+        if any("--plot" in a.option_strings for a in sp._actions):
+            sp.set_defaults(func=_guard_plot(sp.get_default("func")))
+
+
+#: Every ``carbody model`` sub-command, as ``carbody --help`` and ``carbody model --help`` list them.
+MODEL_COMMANDS = ("eigen", "frf", "psd", "rms", "bars-study", "accelerance", "fit")
+
+
+def _guard_plot(func):
+    """``--plot FILE``: refused before the computation if FILE exists (unless --force), is inside a
+    session or cannot be written (processing/output.py), and drawn under a temporary name renamed
+    onto FILE once complete."""
+    def run(args) -> int:
+        if not getattr(args, "plot", None):
+            return func(args)
+        from processing.extras import require
+        from processing.output import output_file, temporary_beside
+
+        require("matplotlib", "--plot")
+        target = output_file(args.plot, force=args.force, what="the plot")
+        tmp = temporary_beside(target)
+        try:
+            try:
+                rc = func(argparse.Namespace(**{**vars(args), "plot": str(tmp)}))
+            except ProcessingError as exc:  # named after the user's FILE, never the temporary name
+                raise type(exc)(str(exc).replace(str(tmp), str(target))) from None
+            if rc == 0 and tmp.stat().st_size > 0:
+                tmp.replace(target)
+                print(f"plot written to {target}", file=sys.stderr)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return rc
+
+    run.__wrapped__ = func  # type: ignore[attr-defined]
+    return run
 
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``carbody model`` to the program's sub-parsers."""
-    p = subparsers.add_parser("model", help="vertical vehicle model: eigen, frf, psd, rms, bars-study")
+    p = subparsers.add_parser("model", help="vertical vehicle model: " + ", ".join(MODEL_COMMANDS))
     add_model_commands(p)
     return p
 

@@ -25,7 +25,8 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one starting value (repeatable)")
     p.add_argument("--band", default="0.7:16", help="fitted band FMIN:FMAX in Hz (default 0.7:16)")
     p.add_argument("--df", type=float, default=0.05, help="frequency resolution of the fitted spectra, Hz (default 0.05: 20-s segments)")
-    p.add_argument("--out", metavar="FILE.toml", help="write the fitted parameter set (with [provenance])")
+    p.add_argument("--out", metavar="FILE.toml", help="write the fitted parameter set (with [provenance]; refused if FILE exists, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out FILE")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_fit)
 
@@ -53,10 +54,18 @@ def _cmd_fit(args) -> int:
             raise AnalysisError(f"{s}: no such session")
     if args.out and not str(args.out).endswith(".toml"):
         raise AnalysisError(f"--out {args.out}: give a .toml file name")
+    target = None
+    if args.out:  # refused before the fit: an existing FILE (without --force), a session, a read-only folder
+        from processing.output import output_file
+
+        target = output_file(args.out, force=args.force, what="the parameter set")
     result, start = fit_sessions(args.sessions, params=args.params, names=names, carbody=args.carbody, suspension=args.suspension,
                                  overrides=parse_overrides(args.set), band_hz=band, df_hz=args.df)
-    if args.out:
-        write_fit_toml(result, start, args.out)
+    if target is not None:
+        from processing.output import atomic_path
+
+        with atomic_path(target) as tmp:  # written whole, or not at all
+            write_fit_toml(result, start, tmp)
     if args.json:
         print(json.dumps(result.to_json(), indent=2))
         return 0

@@ -137,7 +137,13 @@ class LiveView:
         bp = blueprint([c.name for c in rec_cfg.channels])
         closer = None
         if options.mode == "save":
-            rr.save(options.path, default_blueprint=bp, recording=stream)
+            from processing.output import output_file
+
+            # --live-save FILE.rrd: the output-safety helper (docs/cli.md) refuses an existing file
+            # (record takes no --force), any session folder (this recording's own is checked by
+            # logger/cli.py, before it exists) and a folder it cannot write, before recording.
+            target = output_file(options.path, what="the live view file")
+            rr.save(target, default_blueprint=bp, recording=stream)
         elif options.mode == "spawn":
             from processing.replay.session import rerun_executable
 
