@@ -85,8 +85,8 @@ def main() -> int:
           f"({ref_path.stat().st_size / 1e6:.0f} MB)")
     for engine in ("pyarrow", "numpy"):
         out = OUT / f"bench-export-{engine}.csv"
-        w, c = timed(lambda: export(ExportOptions(session=session, out=out, force=True, progress=False, csv_engine=engine)),
-                     a.repeats)
+        opts = ExportOptions(session=session, out=out, force=True, progress=False, csv_engine=engine)
+        w, c = timed(lambda opts=opts: export(opts), a.repeats)
         print(f"  carbody export csv ({engine:7s} engine)  {w:6.2f} s wall {c:6.2f} s CPU "
               f"({out.stat().st_size / 1e6:.0f} MB): {w / ref[0]:.1f}x the writer alone in wall time, "
               f"{c / ref[1]:.1f}x in CPU time (target <= 3x)")

@@ -20,8 +20,9 @@ def register(subparsers) -> None:
                     "NI-DAQmx where carbody depends on it (docs/ni-daq.md), for `carbody record --daq "
                     "grpc://127.0.0.1:PORT`. Prints its address; runs until Ctrl-C or SIGTERM. A port already in "
                     "use is refused (exit 2).")
-    p.add_argument("--listen-port", "--tcp-port", "--port", dest="listen_port", type=int, default=0, metavar="TCP_PORT",
-                   help="TCP port on 127.0.0.1 to listen on (default: any free port; --tcp-port and --port are aliases)")
+    p.add_argument("--tcp-port", "--listen-port", "--port", dest="listen_port", type=int, default=0, metavar="PORT",
+                   help="TCP port on 127.0.0.1 to listen on (default: any free port; --listen-port and --port are older "
+                        "spellings, still accepted)")
     p.add_argument("--rate-drift-ppm", type=float, default=0.0, metavar="PPM",
                    help="sample clock error against the host clock (default 0)")
     p.add_argument("--seed", type=int, default=1, help="seed of the deterministic waveform (default 1)")
@@ -68,7 +69,7 @@ def cmd_sim_daq(args) -> int:
     from .sim_daq.service import serve_until_signal
 
     if not 0 <= args.listen_port < 65536:
-        raise ConfigError(f"sim-daq --listen-port {args.listen_port}: not a TCP port")
+        raise ConfigError(f"sim-daq --tcp-port {args.listen_port}: not a TCP port")
     pairs = [("inject", v) for v in args.inject] + [("inject", f"-200361:{v}") for v in args.error]
     pairs += [("stall", v) for v in args.stall] + [("unplug", v) for v in args.unplug]
     pairs += [("dead-channel", str(v)) for v in args.dead_channel]

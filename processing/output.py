@@ -192,7 +192,6 @@ class OutputFolder:
         if p.exists() and not p.is_dir():
             raise OutputRefused(f"{p}: exists and is not a folder")
         _refuse_session(p, f"the {command} folder")
-        check_writable(p, p)  # a read-only place is refused now, not after the work
         self.previous = self._read_manifest()
         self.reused = False
         if p.is_dir() and any(p.iterdir()):
@@ -202,6 +201,7 @@ class OutputFolder:
             elif not force:
                 raise OutputRefused(f"{p}: already exists and is not empty; use --force to replace what "
                                     f"carbody {command} wrote there (other files are left alone)")
+        check_writable(p, p)  # a read-only place is refused now, not after the work
         self.maintained = maintained
         self._before = self._snapshot()  # the folder itself is made by whoever writes first
 

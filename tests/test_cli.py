@@ -80,7 +80,7 @@ def test_existing_session_folder_is_refused(capsys, tmp_path):
 
 @pytest.mark.parametrize("argv,needle", [
     (["record", "--duration", "5"], "--simulate or --daq"),
-    (["record", "--simulate", "--fast", "--duration", "-3"], "--duration must be > 0"),
+    (["record", "--simulate", "--fast", "--duration", "-3"], "--duration must be a finite number > 0"),
     (["analyse", "--df", "0", "X"], "analysis option df_hz: must be a number > 0"),
 ])
 def test_bad_arguments(capsys, tmp_path, argv, needle):
@@ -171,7 +171,7 @@ def test_duration_nan_refused_and_inf_records_until_stopped(capsys, tmp_path, ca
     import time
 
     rc, out, err = run(capsys, "record", "--simulate", "--fast", "--duration", "nan", "--out", str(tmp_path / "n"))
-    assert_one_line_error(rc, err, "--duration must be > 0")
+    assert_one_line_error(rc, err, "--duration must be a finite number > 0")
     assert not (tmp_path / "n").exists()
     p = subprocess.Popen([*carbody, "record", "--simulate", "--fast", "--quiet", "--duration", "inf", "--out", str(tmp_path / "s")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -377,3 +377,116 @@ def test_debug_after_a_double_dash_is_an_argument():
 
     assert split_debug(["mark", "S", "--debug"]) == (["mark", "S"], True)
     assert split_debug(["mark", "S", "--", "--debug"]) == (["mark", "S", "--", "--debug"], False)
+
+
+# ---- issue 21, item 5: the small traps ------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _subparsers(parser):
+    import argparse
+
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+
+def test_help_lists_every_model_subcommand(capsys):
+    from processing.cli import build_parser
+
+    model = _subparsers(build_parser()).choices["model"]
+    names = list(_subparsers(model).choices)
+    assert {"eigen", "frf", "psd", "rms", "bars-study", "accelerance", "fit"} <= set(names)
+    rc, out, _ = run(capsys, "--help")
+    assert rc == 0
+    import re
+
+    model_line = " ".join(re.split(r"\n    (?=\S)", out[out.index("\n    model") + 1:])[0].split())  # its wrapped entry
+    assert all(n in model_line for n in names), model_line
+    rc, out, _ = run(capsys, "model", "--help")
+    assert rc == 0 and all(n in out for n in names)
+
+
+def test_record_help_names_every_daq_address(capsys):
+    rc, out, _ = run(capsys, "record", "--help")
+    text = " ".join(out.split())
+    assert rc == 0 and all(a in text for a in ("'local'", "grpc://HOST:PORT", "sim://"))
+
+
+def test_sim_daq_port_has_one_documented_spelling(capsys):
+    from processing.cli import build_parser
+
+    p = _subparsers(build_parser()).choices["sim-daq"]
+    port = next(a for a in p._actions if a.dest == "listen_port")
+    assert port.option_strings[0] == "--tcp-port"  # the spelling help, README and docs use
+    for alias in port.option_strings:
+        assert p.parse_args([alias, "31763"]).listen_port == 31763
+    for doc in ("README.md", "docs/cli.md", "docs/ni-daq.md"):
+        text = (ROOT / doc).read_text(encoding="utf-8")
+        assert "sim-daq" in text and "--tcp-port" in text, doc
+        for line in text.splitlines():  # an old spelling only where it is named as one
+            if "--listen-port" in line:
+                assert "older spelling" in line or "alias" in line, (doc, line)
+    rc, out, _ = run(capsys, "sim-daq", "--help")
+    assert "--tcp-port PORT" in out and "older" in out
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["record", "--simulate", "--fast", "--rate", "inf", "--duration", "1"], "--rate must be a finite number > 0"),
+    (["record", "--simulate", "--fast", "--rate", "nan", "--duration", "1"], "--rate must be a finite number > 0"),
+    (["import", "--accel", "{csv}", "--rate", "inf", "--start", "2024-06-14T06:30:00Z"], "--rate must be a finite number > 0"),
+    (["lab", "run", "--daq", "sim://", "--fast", "--seconds", "inf"], "must be a finite number of seconds"),
+    (["lab", "run", "--daq", "sim://", "--fast", "--repeats", "100000000"], "must be between 1 and 1000"),
+    (["lab", "run", "--daq", "sim://", "--fast", "--repeats", "0"], "must be between 1 and 1000"),
+    (["record", "--simulate", "--fast", "--duration", "0.0001"], "shorter than one block of samples (0.1 s)"),
+])
+def test_numbers_out_of_range_are_refused_in_one_line(capsys, tmp_path, argv, needle):
+    csv = tmp_path / "a.csv"
+    csv.write_text("az\n0.1\n0.2\n")
+    out = tmp_path / "s"
+    rc, _, err = run(capsys, *[a.format(csv=csv) for a in argv], "--out", str(out))
+    assert_one_line_error(rc, err, needle)
+    assert not out.exists()  # refused before anything was made
+
+
+def test_the_shortest_recording_is_one_block(capsys, tmp_path):
+    from logger.reader import Recording
+
+    rc, _, err = run(capsys, "record", "--simulate", "--fast", "--quiet", "--duration", "0.1", "--out", str(tmp_path / "s"))
+    assert rc == 0, err
+    rec = Recording(tmp_path / "s")
+    assert rec.closing["exit_status"] == "success" and int(rec.closing["samples_per_channel"]) == 200  # 0.1 s at 2 kS/s
+
+
+def test_model_json_documents_carry_schema_version(capsys):
+    for argv in (["model", "bars-study", "--values", "1e8", "--speeds", "120", "--json"],
+                 ["model", "accelerance", "--freqs", "8:9:0.5", "--json"], ["model", "eigen", "--json"]):
+        rc, out, err = run(capsys, *argv)
+        assert rc == 0, err
+        doc = json.loads(out)
+        assert next(iter(doc)) == "schema_version" and doc["schema_version"] == 1, argv
+
+
+@pytest.fixture(scope="module")
+def lab_pair(tmp_path_factory):
+    """Two simulated bench sessions: A without the bars, B with them (what each records)."""
+    base = tmp_path_factory.mktemp("labpair")
+    for name, freqs, bars in (("a", "8.4,8.8,9.2", []), ("b", "12.8,13.2,13.6", ["--bars"])):
+        assert main(["lab", "run", "--daq", "sim://", "--fast", "--quiet", *bars, "--freqs", freqs, "--repeats", "1",
+                     "--seconds", "0.5", "--out", str(base / name)]) == 0
+    return base / "a", base / "b"
+
+
+def test_lab_compare_knows_which_session_has_the_bars(capsys, lab_pair):
+    a, b = lab_pair
+    for extra in ([], ["--json"]):
+        rc, out, err = run(capsys, "lab", "compare", str(a), str(b), *extra)
+        assert rc == 0 and err == "", err
+        doc = json.loads(out)
+        assert doc["schema_version"] == 1 and doc["a"]["bars"] is False and doc["b"]["bars"] is True
+        assert doc["frequency_shift_pct"] == pytest.approx(50.0, abs=5.0)  # the bench's +50 % (thesis 8.3.2)
+    rc, out, err = run(capsys, "lab", "compare", str(b), str(a))  # reversed: refused, not −33 % without a word
+    assert_one_line_error(rc, err, "has the anti-bending bars")
+    assert out == "" and f"carbody lab compare {a} {b}" in err
+    rc, out, err = run(capsys, "lab", "compare", str(a), str(a))  # one configuration twice: said
+    assert rc == 0 and "both sessions are recorded without the anti-bending bars" in err
+    rc, out, err = run(capsys, "lab", "analyse", str(a), "--json")
+    assert rc == 0 and json.loads(out)["schema_version"] == 1

@@ -10,6 +10,7 @@ amplifier gain, slots, drive level) are marked unconfirmed there: they are recor
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,9 @@ NI9234_RATES_HZ: tuple[float, ...] = tuple(sorted(13_107_200.0 / 256 / n for n i
 #: speed in multiples of 10 ms). The sample rate may not exceed 1 / conversion time.
 NI9219_CONVERSION_S = {"high_speed": 0.010, "best_60_hz": 0.110, "best_50_hz": 0.130, "high_resolution": 0.500}
 NI9263_MAX_V = 10.0  # the NI 9263's output range is ±10 V
+#: Sane limits of a plan (a typo, not a plan, beyond them): the thesis's runs are 6 repeats of 5 s (8.3.2).
+MAX_REPEATS = 1000
+MAX_SECONDS = 3600.0
 
 
 @dataclass(frozen=True)
@@ -183,10 +187,11 @@ def validate(cfg: LabConfig) -> None:
     if bad:
         raise ConfigError(f"lab.plan.freqs: {bad[0]:g} Hz is outside the configured limits "
                           f"[{plan.min_frequency_hz:g}, {plan.max_frequency_hz:g}] Hz")
-    if plan.repeats < 1:
-        raise ConfigError(f"lab.plan.repeats: must be ≥ 1, got {plan.repeats}")
-    if not plan.seconds > 0:
-        raise ConfigError(f"lab.plan.seconds: must be > 0, got {plan.seconds:g}")
+    if not 1 <= plan.repeats <= MAX_REPEATS:
+        raise ConfigError(f"lab.plan.repeats (--repeats): must be between 1 and {MAX_REPEATS}, got {plan.repeats}")
+    if not (math.isfinite(plan.seconds) and 0 < plan.seconds <= MAX_SECONDS):
+        raise ConfigError(f"lab.plan.seconds (--seconds): must be a finite number of seconds in (0, {MAX_SECONDS:g}], "
+                          f"got {plan.seconds:g}")
     short = [f for f in freqs if f * plan.seconds < 4]
     if short:
         raise ConfigError(f"lab.plan.seconds: {plan.seconds:g} s holds fewer than 4 periods of {short[0]:g} Hz")

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import sys
 import threading
 
 from processing import AnalysisError
+
+log = logging.getLogger(__name__)
 
 
 def register(sub) -> None:
@@ -38,9 +41,14 @@ def register(sub) -> None:
     a.add_argument("--out", metavar="DIR", help="also write accelerance.csv and lab.json here")
     a.add_argument("--force", action="store_true", help="with --out: replace what an earlier run wrote there")
     a.set_defaults(func=cmd_lab_analyse)
-    c = lsub.add_parser("compare", help="frequency shift and vibration reduction between two sessions (A without, B with bars)")
-    c.add_argument("a", metavar="A")
-    c.add_argument("b", metavar="B")
+    c = lsub.add_parser("compare", help="frequency shift and vibration reduction between two sessions (A without, B with bars)",
+                        description="Frequency shift and vibration reduction rate from A (without the anti-bending bars) to "
+                                    "B (with them), as JSON. Which session has the bars is read from each session (the "
+                                    "simulated bench's configuration, else session.configuration): A with and B without "
+                                    "is refused; a session that does not say, or two that say the same, are warned about.")
+    c.add_argument("a", metavar="A", help="the session without the bars")
+    c.add_argument("b", metavar="B", help="the session with the bars")
+    c.add_argument("--json", action="store_true", help="print JSON (what compare always prints; accepted like every --json)")
     c.set_defaults(func=cmd_lab_compare)
 
 
@@ -55,7 +63,7 @@ def _config(args):
         cfg = replace_plan(cfg, **changes)
     if args.label is not None:
         cfg = dataclasses.replace(cfg, session=dataclasses.replace(cfg.session, label=args.label))
-    if args.bars and not args.label and cfg.session.configuration == "without bars":
+    if args.bars and cfg.session.configuration == "without bars":  # what compare reads (the label is the user's)
         cfg = dataclasses.replace(cfg, session=dataclasses.replace(cfg.session, configuration="with bars"))
     return cfg, raw
 
@@ -123,5 +131,15 @@ def cmd_lab_compare(args) -> int:
     a, b = analyse_lab(args.a), analyse_lab(args.b)
     if not (a.response.peak_frequency_hz > 0 and a.response.peak_accelerance > 0):
         raise AnalysisError(f"{args.a}: no peak to compare with")
+    if a.bars is True and b.bars is False:
+        raise AnalysisError(f"lab compare: {args.a} has the anti-bending bars and {args.b} does not (as recorded): the "
+                            f"comparison goes from A without to B with them: carbody lab compare {args.b} {args.a}")
+    if a.bars is None or b.bars is None:
+        unsaid = ", ".join(p for p, r in ((args.a, a), (args.b, b)) if r.bars is None)
+        log.warning("lab compare: %s does not record whether the bench had the anti-bending bars "
+                    "(session.configuration): taking A as without and B as with them", unsaid)
+    elif a.bars == b.bars:
+        log.warning("lab compare: both sessions are recorded %s the anti-bending bars: the shift and reduction "
+                    "compare two runs of one configuration", "with" if a.bars else "without")
     print(json.dumps(_finite(compare(a, b)), allow_nan=False))
     return 0

@@ -186,7 +186,7 @@ def _guard_plot(func):
             tmp.unlink(missing_ok=True)
         return rc
 
-    run.__wrapped__ = func  # type: ignore[attr-defined]
+    run.__wrapped__ = func
     return run
 
 

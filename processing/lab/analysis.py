@@ -29,6 +29,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
@@ -212,11 +213,31 @@ class LabAnalysis:
     others: tuple[LabChannelResult, ...]
     skipped: tuple[str, ...]  # repeats not used, and why
     recovered: bool
+    bars: bool | None = None  # the bench had the anti-bending bars (recorded; None: not recorded)
 
     def to_json(self) -> dict:
-        out = self.response.to_json()
+        out = {"schema_version": LAB_SCHEMA_VERSION, **self.response.to_json()}
         out["channels"] = [c.to_json() for c in self.others]
         return out
+
+
+#: Version of the ``lab analyse --json`` (and ``lab.json``) and ``lab compare`` documents (docs/cli.md).
+LAB_SCHEMA_VERSION = 1
+
+
+def session_bars(lab: Mapping[str, str]) -> bool | None:
+    """Whether a lab session's bench had the anti-bending bars, from what the session recorded:
+    the simulated bench's own configuration (``bench_bars``), else ``session.configuration``
+    ("with bars" / "without bars"); None when neither says."""
+    bench = lab.get("bench_bars", "")
+    if bench in ("true", "false"):
+        return bench == "true"
+    text = " ".join(lab.get("configuration", "").lower().split())
+    if text in ("without bars", "no bars", "without anti-bending bars"):
+        return False
+    if text in ("with bars", "with anti-bending bars"):
+        return True
+    return None
 
 
 def is_lab_session(path: str | Path) -> bool:
@@ -311,15 +332,18 @@ def analyse_lab(path: str | Path) -> LabAnalysis:
     response = lab.get("response_channel") or accel[0]
     main = next((r for r in results if r.channel == response), results[0])
     return LabAnalysis(str(path), rec.session.get("label", ""), lab.get("configuration", ""), force, shared_clock,
-                       main, tuple(r for r in results if r is not main), tuple(skipped), rec.recovered)
+                       main, tuple(r for r in results if r is not main), tuple(skipped), rec.recovered, session_bars(lab))
 
 
-def compare(a: LabAnalysis, b: LabAnalysis) -> dict[str, float]:
+def compare(a: LabAnalysis, b: LabAnalysis) -> dict:
     """Frequency shift and vibration reduction rate from ``a`` (e.g. without bars) to ``b``
     (with bars), from their mid-beam peaks (the thesis, section 8.3.2: +50 %, 41 %)."""
     fa, fb = a.response.peak_frequency_hz, b.response.peak_frequency_hz
     pa, pb = a.response.peak_accelerance, b.response.peak_accelerance
-    return {"frequency_shift_pct": (fb - fa) / fa * 100.0, "reduction_pct": (pa - pb) / pa * 100.0}
+    return {"schema_version": LAB_SCHEMA_VERSION,
+            "frequency_shift_pct": (fb - fa) / fa * 100.0, "reduction_pct": (pa - pb) / pa * 100.0,
+            "a": {"path": a.path, "configuration": a.configuration, "bars": a.bars},
+            "b": {"path": b.path, "configuration": b.configuration, "bars": b.bars}}
 
 
 def format_table(r: LabAnalysis) -> str:

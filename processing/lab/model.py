@@ -91,7 +91,8 @@ def cmd_accelerance(args) -> int:
         raise AnalysisError(f"--point must be in [0, 1] (fraction of the length), got {args.point:g}")
     a = predicted_accelerance(args.bars != "none", f, args.point)
     k = int(np.argmax(a))
-    out = {"model": bench_model(args.bars != "none").params.name, "point_x": args.point,
+    out = {"schema_version": 1,  # the model documents' version (docs/cli.md, JSON)
+           "model": bench_model(args.bars != "none").params.name, "point_x": args.point,
            "peak": {"frequency_hz": float(f[k]), "accelerance": float(a[k])},
            "points": [{"frequency_hz": float(x), "accelerance": float(y)} for x, y in zip(f, a)]}
     if args.json:

@@ -137,7 +137,7 @@ def add_parser(sub, add_common) -> None:
 
 
 def _cmd_bars_study(args) -> int:
-    from processing.cli.model import model_from_args, parse_band, parse_point, parse_speeds_kmh
+    from processing.cli.model import MODEL_SCHEMA_VERSION, model_from_args, parse_band, parse_point, parse_speeds_kmh
 
     name = args.param[len("bars."):] if args.param.startswith("bars.") else None
     if name is None or name not in BAR_PARAMS:
@@ -156,7 +156,7 @@ def _cmd_bars_study(args) -> int:
                     suspension=model.suspension, track=model.track, bogies=model.bogies,
                     irregularity=args.irregularity, band_hz=band, point_m=point)
     if args.json:
-        print(json.dumps({"params": model.params.name, "suspension": model.suspension, "track": model.track,
+        print(json.dumps({"schema_version": MODEL_SCHEMA_VERSION, "params": model.params.name, "suspension": model.suspension, "track": model.track,
                           "bogies": model.bogies, "irregularity": args.irregularity, **st.as_json()}))
     else:
         print(f"# bars-study of bars.{name} ({BAR_PARAMS[name][0]}), {model.params.name}, suspension {model.suspension}, "

@@ -81,14 +81,14 @@ def test_session_format_and_cli_json(sessions):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
-    assert set(doc) == {"channel", "points", "peak", "channels"}
+    assert set(doc) == {"schema_version", "channel", "points", "peak", "channels"} and doc["schema_version"] == 1
     assert set(doc["points"][0]) == {"frequency_hz", "accelerance", "accelerance_sd", "coherence", "repeats"}
     assert set(doc["peak"]) == {"frequency_hz", "accelerance", "damping_ratio"}
     assert [c["channel"] for c in doc["channels"]] == ["quarter_drive_z", "quarter_free_z"]
     out = subprocess.run([sys.executable, "-m", "processing.cli", "lab", "compare", str(sessions["no_bars"]),
                           str(sessions["bars"])], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert set(json.loads(out.stdout)) == {"frequency_shift_pct", "reduction_pct"}
+    assert set(json.loads(out.stdout)) == {"schema_version", "frequency_shift_pct", "reduction_pct", "a", "b"}
 
 
 def test_independent_reader_checks_the_lab_part(sessions):

@@ -272,3 +272,25 @@ def test_each_channel_position_axis_and_polarity_recorded_with_its_chain(capsys,
         rc, out, err = _run(capsys, *common, *bad, "--out", tmp_path / f"bad{len(says)}")
         assert rc == 2 and says in err and err.strip().count("\n") == 0, err
         assert not (tmp_path / f"bad{len(says)}").exists()
+
+
+def test_carbodys_own_csv_export_imports_as_it_is(capsys, tmp_path, short_run, exported):
+    """issue 21: the export did not import back (`line 2 is not numeric`: the empty flags). Now the
+    header is recognised; the samples come back exactly and the analysis gives the same numbers."""
+    _, nmea, _, x = exported
+    csv = tmp_path / "export.csv"
+    rc, out, err = _run(capsys, "export", short_run, "--format", "csv", "--out", csv)
+    assert rc == 0, err
+    rc, out, err = _run(capsys, "import", "--accel", csv, "--nmea", nmea, "--out", tmp_path / "imp")
+    assert rc == 0, err
+    direct, rec = Recording(short_run), Recording(tmp_path / "imp")
+    assert rec.channels == direct.channels and float(rec.session["sample_rate_hz"]) == 2000.0
+    idx, y = load_channel(rec, rec.channels[0])
+    assert np.array_equal(y, x) and idx.tolist() == list(range(len(x)))
+    a, b = analyse(direct), analyse(rec)
+    assert [s.rms_ms2 for s in b.sequences] == pytest.approx([s.rms_ms2 for s in a.sequences], rel=1e-9)
+    assert [s.start_utc for s in b.sequences] == [s.start_utc for s in a.sequences]
+    # without the capture: the same samples, no speed, and it says why the speed column is not taken
+    rc, out, err = _run(capsys, "import", "--accel", csv, "--out", tmp_path / "imp2")
+    assert rc == 0 and "speed_kmh column is not imported" in err
+    assert np.array_equal(load_channel(Recording(tmp_path / "imp2"), rec.channels[0])[1], x)
