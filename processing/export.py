@@ -319,6 +319,14 @@ def _ndigits(v: np.ndarray) -> np.ndarray:
     return np.searchsorted(10 ** np.arange(1, 19, dtype=np.int64), v, side="right") + 1
 
 
+def _int_field(v: np.ndarray) -> tuple[int, np.ndarray]:
+    """(width, digits) of non-negative int64 ``v``: leading NULs only where the widths differ."""
+    if not len(v):
+        return 1, np.zeros((0, 1), np.uint8)
+    lo, hi = (int(q) for q in _ndigits(np.array([v.min(), v.max()])))
+    return hi, _digits(v, hi, None if lo == hi else _ndigits(v))
+
+
 def _trailing_zeros9(m: np.ndarray) -> np.ndarray:
     """Trailing zeros of nine-digit int64 ``m`` (9 for 0)."""
     _, tz4 = _tables()
@@ -400,11 +408,10 @@ def _flag_table() -> np.ndarray:
 
 def _format_int(v: np.ndarray) -> np.ndarray:
     """int64 values as text (NUL-padded byte matrix)."""
-    av = np.abs(v)
-    w = int(_ndigits(av).max()) if len(v) else 1
+    w, d = _int_field(np.abs(v))
     mat = np.zeros((len(v), w + 1), np.uint8)
     mat[:, 0] = np.where(v < 0, 45, 0)
-    mat[:, 1:] = _digits(av, w, _ndigits(av))
+    mat[:, 1:] = d
     return mat
 
 
@@ -424,10 +431,10 @@ def _format_speed(speed: np.ndarray) -> np.ndarray:
     unknown = np.isnan(speed)
     v = np.rint(np.where(unknown, 0.0, speed) * 1000.0).astype(np.int64)
     kmh, milli = np.divmod(np.abs(v), 1000)
-    wk = int(_ndigits(kmh).max()) if len(v) else 1
+    wk, d = _int_field(kmh)
     sp = np.zeros((len(v), 1 + wk + 1 + 3), np.uint8)
     sp[:, 0] = np.where(v < 0, 45, 0)
-    sp[:, 1:1 + wk] = _digits(kmh, wk, _ndigits(kmh))
+    sp[:, 1:1 + wk] = d
     sp[:, 1 + wk] = 46
     sp[:, 2 + wk:] = _digits(milli, 3)
     sp[unknown] = 0

@@ -129,8 +129,8 @@ def cmd_report_campaign(args) -> int:
     from processing.campaign.run import campaign_report_html
     from processing.output import OutputFolder, atomic_write
 
+    folder = OutputFolder(args.out, "report", force=args.force)  # refused here, before any work
     page = campaign_report_html(args.campaign)  # refused here if DIR is no campaign
-    folder = OutputFolder(args.out, "report", force=args.force)
     folder.path.mkdir(parents=True, exist_ok=True)
     with atomic_write(folder.path / "report.html", "w", encoding="utf-8") as f:
         f.write(page)

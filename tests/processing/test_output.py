@@ -98,3 +98,55 @@ def test_a_maintained_folder_is_reused_by_its_command(tmp_path):
     assert sorted(p.name for p in again.finish()) == ["sessions.csv", "summary.html"]
     with pytest.raises(OutputRefused):
         OutputFolder(out, "report")  # another command does not take it over
+
+
+# ---- issue 21 / 23: refused before the work, named after the target, the umask's mode ------------
+def test_atomic_path_renames_on_success_and_names_the_target_in_errors(tmp_path):
+    import errno
+
+    from processing.output import atomic_path
+
+    target = tmp_path / "fit.toml"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == tmp_path and tmp.name.endswith(".toml") and tmp != target  # a library sees the suffix
+        tmp.write_text("a = 1\n")
+    assert target.read_text() == "a = 1\n" and sorted(p.name for p in tmp_path.iterdir()) == ["fit.toml"]
+    with pytest.raises(OSError) as info:
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise OSError(errno.ENOSPC, "No space left on device", str(tmp))  # what a full disk raises
+    assert info.value.filename == str(target) and ".part" not in str(info.value)
+    assert target.read_text() == "a = 1\n" and sorted(p.name for p in tmp_path.iterdir()) == ["fit.toml"]
+
+
+def test_a_place_that_cannot_be_written_is_refused_at_the_check(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(OutputRefused, match="is not a folder"):
+        output_file(blocker / "out.csv")
+    with pytest.raises(OutputRefused, match="not a folder"):
+        OutputFolder(blocker / "tables", "analyse")
+    # a folder yet to be made is probed where it would be made (the nearest existing folder)
+    assert output_file(tmp_path / "a" / "b" / "c.csv").parent.is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "file"]  # the probe leaves nothing
+
+
+def test_temporaries_get_the_umask_mode(tmp_path):
+    import os
+    import sys
+
+    from processing import output
+
+    if sys.platform == "win32":
+        pytest.skip("no POSIX file modes")
+    for mask, mode in ((0o022, 0o644), (0o077, 0o600), (0o002, 0o664)):
+        old = os.umask(mask)
+        output._UMASK = None
+        try:
+            t = output.temporary_beside(tmp_path / f"x{mask}.csv")
+            direct = tmp_path / f"d{mask}"
+            direct.write_text("d")
+            assert t.stat().st_mode & 0o777 == mode == direct.stat().st_mode & 0o777
+        finally:
+            os.umask(old)
+            output._UMASK = None
