@@ -419,7 +419,7 @@ def test_sim_daq_port_has_one_documented_spelling(capsys):
     assert port.option_strings[0] == "--tcp-port"  # the spelling help, README and docs use
     for alias in port.option_strings:
         assert p.parse_args([alias, "31763"]).listen_port == 31763
-    for doc in ("README.md", "docs/cli.md", "docs/ni-daq.md"):
+    for doc in ("README.md", "docs/cli.md", "docs/ni-daq.md", "docs/lab.md"):
         text = (ROOT / doc).read_text(encoding="utf-8")
         assert "sim-daq" in text and "--tcp-port" in text, doc
         for line in text.splitlines():  # an old spelling only where it is named as one
