@@ -79,7 +79,8 @@ def register(subparsers, waveform_factory: WaveformFactory | None = None,
                                                       "or sim:// (the fake NI-DAQmx in-process: a dry run of the NI path)")
     p.add_argument("--config", metavar="FILE", help="TOML configuration (default: logger/default.toml)")
     p.add_argument("--out", metavar="SESSION_DIR", help="session folder to create (refused if it exists)")
-    p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this many seconds of samples (inf: until stopped)")
+    p.add_argument("--duration", type=float, metavar="SECONDS",
+                   help="stop after this many seconds of samples (inf: until stopped; at least one block, daq.block_seconds)")
     p.add_argument("--fast", action="store_true", help="with --simulate: as fast as possible, simulated timestamps")
     p.add_argument("--seed", type=int, help="with --simulate: random seed (overrides simulation.seed)")
     p.add_argument("--rate", type=float, metavar="HZ", help="sample rate (overrides daq.sample_rate_hz)")
@@ -273,7 +274,7 @@ def record(opts: RecordOptions, waveform_factory: WaveformFactory | None = None,
     if duration == math.inf:  # no planned end: until Ctrl-C, SIGTERM or the disk
         duration = None
     if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"record: --duration must be a finite number > 0 (seconds of samples; inf: until stopped), got {duration:g}")
+        raise ConfigError(f"record: --duration must be > 0 (seconds of samples; inf: until stopped), got {duration:g}")
     block_s = cfg.daq.grpc_block_seconds if (opts.daq or "").startswith("grpc://") else cfg.daq.block_seconds
     if duration is not None and duration < block_s:  # a recording holds at least one whole block (docs/cli.md)
         raise ConfigError(f"record: --duration {duration:g} s is shorter than one block of samples ({block_s:g} s): "

@@ -80,7 +80,7 @@ def test_existing_session_folder_is_refused(capsys, tmp_path):
 
 @pytest.mark.parametrize("argv,needle", [
     (["record", "--duration", "5"], "--simulate or --daq"),
-    (["record", "--simulate", "--fast", "--duration", "-3"], "--duration must be a finite number > 0"),
+    (["record", "--simulate", "--fast", "--duration", "-3"], "--duration must be > 0"),
     (["analyse", "--df", "0", "X"], "analysis option df_hz: must be a number > 0"),
 ])
 def test_bad_arguments(capsys, tmp_path, argv, needle):
@@ -171,7 +171,7 @@ def test_duration_nan_refused_and_inf_records_until_stopped(capsys, tmp_path, ca
     import time
 
     rc, out, err = run(capsys, "record", "--simulate", "--fast", "--duration", "nan", "--out", str(tmp_path / "n"))
-    assert_one_line_error(rc, err, "--duration must be a finite number > 0")
+    assert_one_line_error(rc, err, "--duration must be > 0")
     assert not (tmp_path / "n").exists()
     p = subprocess.Popen([*carbody, "record", "--simulate", "--fast", "--quiet", "--duration", "inf", "--out", str(tmp_path / "s")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
