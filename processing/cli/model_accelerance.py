@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 from processing import AnalysisError
+from processing.model.cli_args import MODEL_SCHEMA_VERSION
 
 
 def register(sub) -> None:
@@ -53,7 +54,8 @@ def cmd_accelerance(args) -> int:
         a = np.abs(bench.accelerance(p, bars, f, args.point * p.length_m))
         name = f"lab bench {'with' if bars else 'without'} bars (Ritz beam, {args.beam_modes} bending modes)"
     k = int(np.argmax(a))
-    out = {"model": name, "point_x": args.point, "beam_modes": args.beam_modes,
+    out = {"schema_version": MODEL_SCHEMA_VERSION,  # the model documents' version (docs/cli.md, JSON)
+           "model": name, "point_x": args.point, "beam_modes": args.beam_modes,
            "peak": {"frequency_hz": float(f[k]), "accelerance": float(a[k])},
            "points": [{"frequency_hz": float(x), "accelerance": float(y)} for x, y in zip(f, a)]}
     if args.json:

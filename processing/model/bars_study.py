@@ -138,7 +138,7 @@ def add_parser(sub, add_common) -> None:
 
 
 def _cmd_bars_study(args) -> int:
-    from processing.model.cli_args import model_from_args, parse_band, parse_point, parse_speeds_kmh
+    from processing.model.cli_args import MODEL_SCHEMA_VERSION, model_from_args, parse_band, parse_point, parse_speeds_kmh
 
     name = args.param[len("bars."):] if args.param.startswith("bars.") else None
     if name is None or name not in BAR_PARAMS:
@@ -157,7 +157,7 @@ def _cmd_bars_study(args) -> int:
                     suspension=model.suspension, track=model.track, bogies=model.bogies,
                     irregularity=args.irregularity, band_hz=band, point_m=point, beam_modes=model.beam_modes)
     if args.json:
-        print(json.dumps({"params": model.params.name, "suspension": model.suspension, "track": model.track,
+        print(json.dumps({"schema_version": MODEL_SCHEMA_VERSION, "params": model.params.name, "suspension": model.suspension, "track": model.track,
                           "bogies": model.bogies, "irregularity": args.irregularity, **st.as_json()}))
     else:
         print(f"# bars-study of bars.{name} ({BAR_PARAMS[name][0]}), {model.params.name}, suspension {model.suspension}, "

@@ -17,6 +17,10 @@ from processing.model.params import load_params, parse_overrides
 __all__ = ["parse_speeds_kmh", "parse_point", "parse_band", "model_from_args"]
 
 
+
+#: Version of the `carbody model … --json` documents (a changed or removed key is a new version).
+MODEL_SCHEMA_VERSION = 1
+
 def parse_speeds_kmh(text: str) -> np.ndarray:
     """``"120"``, ``"100,140,160"`` or a range ``"MIN:MAX:STEP"`` (inclusive) in km/h."""
     text = text.strip()
