@@ -38,6 +38,7 @@ import dataclasses
 import json
 import re
 import typing
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Mapping
 
@@ -48,7 +49,8 @@ from .proto import carbody_pb2 as pb
 
 #: 1.1: event kinds SETTLING, MARK, STEP, OVERFLOW with its exact sample range; topics /force/,
 #: /excitation/; closing keys failure, queue_seconds, queue_peak_s, live_view_*. (1 = 1.0.)
-FORMAT_VERSION = "1.1"
+#: 1.2: every metadata record carries its integrity check :data:`META_CHECK_KEY`.
+FORMAT_VERSION = "1.2"
 PROFILE = "carbody"
 PART_PATTERN = "part-{index:04d}.mcap"
 PART_RE = re.compile(r"^part-(\d{4,})\.mcap$")
@@ -187,6 +189,43 @@ def check_format_version(text: str, where: str = "") -> tuple[int, int]:
     if major == 0:
         raise RecordingError(f"{where or 'recording'}: format version {text!r} is not MAJOR.MINOR")
     return major, minor
+
+
+# --------------------------------------------------------------------------- metadata integrity
+#: The metadata key holding the record's integrity check (format 1.2): the CRC-32 (zlib, as
+#: MCAP's own chunk CRC) of :func:`canonical_metadata` as 8 lowercase hex digits.
+META_CHECK_KEY = "_crc32"
+#: Outcomes of :func:`check_metadata`.
+CHECK_OK, CHECK_UNCHECKED, CHECK_MISMATCH = "ok", "unchecked", "mismatch"
+
+
+def canonical_metadata(name: str, data: Mapping[str, str]) -> bytes:
+    """The bytes the check covers: the record's name and its keys and values (the check key
+    left out), as compact JSON with sorted keys, UTF-8. The name is covered so that a record
+    cannot pass for another."""
+    body = {str(k): str(v) for k, v in data.items() if k != META_CHECK_KEY}
+    return json.dumps([name, body], sort_keys=True, ensure_ascii=False, separators=(",", ":")).encode("utf-8")
+
+
+def metadata_check(name: str, data: Mapping[str, str]) -> str:
+    return f"{zlib.crc32(canonical_metadata(name, data)):08x}"
+
+
+def seal_metadata(name: str, data: Mapping[str, str]) -> dict[str, str]:
+    """The record as written: its keys plus :data:`META_CHECK_KEY`."""
+    out = {str(k): str(v) for k, v in data.items() if k != META_CHECK_KEY}
+    out[META_CHECK_KEY] = metadata_check(name, out)
+    return out
+
+
+def check_metadata(name: str, data: Mapping[str, str]) -> tuple[str, dict[str, str]]:
+    """(outcome, the record without its check key): ``ok``, ``unchecked`` (written before 1.2,
+    or by another writer: no check key) or ``mismatch`` (a value was changed since it was
+    written: not to be trusted)."""
+    clean = {k: v for k, v in data.items() if k != META_CHECK_KEY}
+    if META_CHECK_KEY not in data:
+        return CHECK_UNCHECKED, clean
+    return (CHECK_OK if data[META_CHECK_KEY] == metadata_check(name, clean) else CHECK_MISMATCH), clean
 
 
 # --------------------------------------------------------------------------- typed documents

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
 from typing import Any
 
 from . import format as fmt
 from .reader import Recording
 
 #: Version of the ``info --json`` shape (docs/cli.md): raised when a field changes meaning or goes.
-INFO_SCHEMA_VERSION = 1
+#: 2: ``damage`` and ``integrity`` (issue 23), the chain's ``sensitivity``, ``ac_coupling_hz``,
+#: ``sensor_highpass_hz`` as numbers (null: unknown), per part ``integrity`` and ``damaged_chunks``.
+INFO_SCHEMA_VERSION = 2
 
 
 def register(subparsers) -> None:
@@ -64,7 +67,11 @@ def summarise(rec: Recording) -> dict[str, Any]:
         "exit_status": closing.get("exit_status") if closing else None,
         "reason": closing.get("reason") if closing else None,
         "parts": [{"path": str(p.path), "recovered": p.recovered, "closed": p.closing is not None,
-                   "exit_status": (p.closing or {}).get("exit_status")} for p in rec.parts],
+                   "exit_status": (p.closing or {}).get("exit_status"), "integrity": dict(p.integrity),
+                   "damaged_chunks": len(p.damage)} for p in rec.parts],
+        # What damage took (docs/recording-format.md, "Damage and integrity"); integrity of the metadata.
+        "damage": rec.loss.to_json(),
+        "integrity": rec.loss.integrity,
     }
 
 
@@ -98,9 +105,23 @@ _CHAIN = (("sensor_model", "sensor_model"), ("sensor_serial", "sensor_serial"), 
           ("direction", "direction"))
 
 
+#: chain keys given as numbers (null when unknown) since schema 2
+_NUMERIC_CHAIN = ("sensitivity", "ac_coupling_hz", "sensor_highpass_hz")
+
+
+def _number(text: str) -> float | None:
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
 def _chain(rec: Recording, name: str) -> dict[str, Any]:
     meta = rec.channel_metadata(name)
     out: dict[str, Any] = {k: meta.get(m, "") for m, k in _CHAIN}
+    for k in _NUMERIC_CHAIN:
+        out[k] = _number(out[k])
     # The configured range, else the one the NI source derived and recorded (0/absent: unknown).
     rng = None
     try:
@@ -133,13 +154,24 @@ def cmd_info(args) -> int:
     for c in info["channels"]:
         print(f"  {c['topic']:<24} {c['sample_rate_hz']:>8g} S/s  {c['samples']:>10} samples  {c['lost_samples']} lost  {c['sensor']}")
         k = c["chain"]
-        sens = f"{k['sensitivity']} {k['sensitivity_units']}" if k["sensitivity"] not in ("", "0.0", "0") else "sensitivity unknown"
+        sens = f"{k['sensitivity']:g} {k['sensitivity_units']}" if k["sensitivity"] else "sensitivity unknown"
         rng = f"±{k['range_ms2']:g} m/s²" if k["range_ms2"] else "range unknown"
         print(f"    sensor {k['sensor_model'] or 'unknown'} s/n {k['sensor_serial'] or '-'}, {sens}, calibrated {k['calibration_date'] or '-'}, "
               f"{rng}; module {k['module'] or '-'} s/n {k['module_serial'] or '-'} {k['physical_channel']}, "
-              f"coupling {k['coupling'] or '-'} (corners {k['ac_coupling_hz'] or '-'} / {k['sensor_highpass_hz'] or '-'} Hz)")
+              f"coupling {k['coupling'] or '-'} (corners {_g(k['ac_coupling_hz'])} / {_g(k['sensor_highpass_hz'])} Hz)")
     g = info["gps"]
     print(f"  GPS: {g['fixes']} fixes, {g['valid_fixes']} valid, {g['with_speed']} with speed, {g['nmea_sentences']} NMEA lines")
     if info["events"]:
         print("  events: " + ", ".join(f"{k} {v}" for k, v in info["events"].items()))
+    print(f"  metadata integrity: {_INTEGRITY[info['integrity']]}")
+    for w in info["damage"]["warnings"]:
+        print(f"  warning: {w}")
     return 0
+
+
+_INTEGRITY = {fmt.CHECK_OK: "checked, intact", fmt.CHECK_UNCHECKED: "unchecked (written before format 1.2)",
+              fmt.CHECK_MISMATCH: "MISMATCH (a record was changed since it was written; see the warnings)"}
+
+
+def _g(v: float | None) -> str:
+    return "-" if v is None else f"{v:g}"

@@ -8,19 +8,24 @@ acceleration is iterated block by block.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Mapping
 
 import numpy as np
 import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Chunk, ChunkIndex, Footer, Message, MessageIndex, Metadata
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
+
+FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
 
 from . import RecordingError
 from . import format as fmt
@@ -31,6 +36,26 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclass
+class ChunkDamage:
+    """A chunk (or a record between chunks) of a part that could not be read and was skipped."""
+
+    path: Path
+    offset: int  # of the chunk's record in the file
+    reason: str  # "CRC mismatch", "decompression failed (...)", ...
+    start_ns: int | None  # log times of its first and last message (None: unknown)
+    end_ns: int | None
+    channel_counts: dict[int, int] = field(default_factory=dict)  # messages per channel id (message index)
+    messages: dict[str, int] = field(default_factory=dict)  # the same per topic (resolve())
+    what: str = "chunk"
+
+    def resolve(self, channels: Mapping[int, str]) -> None:
+        self.messages = {channels.get(cid, f"channel {cid}"): n for cid, n in sorted(self.channel_counts.items())}
+
+    def line(self) -> str:
+        return f"damaged {self.what} at byte {self.offset} skipped ({self.reason})"
+
+
+@dataclass
 class PartInfo:
     path: Path
     recovered: bool = False  # read without summary/footer (cut short)
@@ -38,6 +63,12 @@ class PartInfo:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     message_counts: dict[str, int] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
+    #: metadata name -> "ok", "unchecked" (no check: written before format 1.2) or "mismatch"
+    integrity: dict[str, str] = field(default_factory=dict)
+    #: records that failed their check: kept apart, never used as the part's metadata
+    untrusted: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: chunks skipped because they could not be read (CRC, decompression, records)
+    damage: list[ChunkDamage] = field(default_factory=list)
 
     @property
     def config(self) -> bytes:
@@ -145,9 +176,11 @@ def _chunk_bytes(chunk: Chunk) -> bytes:
     return data
 
 
-def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None):
+def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None,
+                    known: Mapping[int, str] | None = None):
     """Parse a chunk's records directly (mcap's record objects cost most of a read otherwise):
-    channels are noted, messages counted, and only those on ``topics`` are built."""
+    channels are noted, messages counted, and only those on ``topics`` are built. ``known``:
+    the summary's channels, for a channel whose record was in a chunk that could not be read."""
     pos, n = 0, len(data)
     header, message = _RECORD_HEADER, _MESSAGE_HEADER
     while pos < n:
@@ -159,7 +192,7 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
             raise McapError("record runs past the end of its chunk")
         if op == _OP_MESSAGE:
             cid, seq, log_time, publish_time = message.unpack_from(data, body)
-            topic = channels.get(cid)
+            topic = channels.get(cid) or (known.get(cid) if known else None)
             if topic is None:
                 continue
             counts[topic] = counts.get(topic, 0) + 1
@@ -173,44 +206,181 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
         # schemas and unknown records: skipped by their length
 
 
+def _summary(f, size: int) -> Summary | None:
+    """The part's summary section (chunk, metadata and attachment indexes, channels), or None:
+    a part cut short has none, and a damaged summary is not used (the data section is read on
+    its own then)."""
+    try:
+        if size < 2 * len(MCAP_MAGIC) + FOOTER_SIZE:
+            return None
+        return SeekingReader(f, record_size_limit=size).get_summary()
+    except Exception:  # noqa: BLE001 - any failure: no usable summary
+        return None
+    finally:
+        f.seek(0)
+
+
+def _record_at(f, offset: int, size: int):
+    """The one top-level record at ``offset`` (used only through the summary's indexes)."""
+    f.seek(offset)
+    return next(iter(StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=size).records))
+
+
+def _index_counts(f, size: int, ci: ChunkIndex) -> dict[int, int]:
+    """Messages per channel id in one chunk, from the message index records after it."""
+    out: dict[int, int] = {}
+    for cid, off in ci.message_index_offsets.items():
+        try:
+            rec = _record_at(f, off, size)
+            if isinstance(rec, MessageIndex):
+                out[cid] = len(rec.records)
+        except Exception:  # noqa: BLE001 - the index is damaged too: count unknown
+            pass
+    return out
+
+
+_STREAM_ERRORS = (McapError, struct.error, EOFError, ValueError, UnicodeDecodeError, zstandard.ZstdError, MemoryError,
+                  OverflowError)
+
+
 def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
     """Yield (topic, message) of any MCAP file in file order; fills ``info`` (metadata,
-    attachments, counts) as it goes. Stops quietly at a cut: ``info.recovered`` says so.
+    attachments, counts, integrity, damage) as it goes.
 
     Top-level records come from mcap's streaming reader (which yields a chunk only when it is
-    complete: what makes a cut part recoverable); the records inside chunks are parsed here."""
+    complete: what makes a cut part recoverable); the records inside chunks are parsed here, a
+    chunk at a time, so a chunk is given out whole or not at all. A chunk whose CRC,
+    decompression or records fail is skipped and described in ``info.damage`` (with the message
+    counts of its message index); a damaged record that breaks the stream itself (a changed
+    length) is stepped over with the summary's chunk index, when the part has one. A part cut
+    short (no summary) stops quietly at the cut: ``info.recovered`` says so."""
     _check_file(path)
     info = info if info is not None else PartInfo(path)
     channels: dict[int, str] = {}
     counts = info.message_counts
     complete = False
+    size = path.stat().st_size
     with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False, emit_chunks=True)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Chunk):
-                    yield from _chunk_messages(_chunk_bytes(rec), channels, counts, topics)
-                elif isinstance(rec, Message):
-                    topic = channels.get(rec.channel_id)
-                    if topic is None:
+        summary = _summary(f, size)
+        indexed = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
+        starts = sorted(indexed)
+        known: dict[int, str] = {cid: ch.topic for cid, ch in summary.channels.items()} if summary else {}
+        damaged: ChunkDamage | None = None  # the chunk just skipped (its message indexes follow)
+        pos, skip_magic = 0, False
+        while True:
+            reader = StreamReader(f, skip_magic=skip_magic, emit_chunks=True, record_size_limit=size)
+            start = pos
+            try:
+                for rec in reader.records:
+                    start, pos = pos, f.tell()
+                    if isinstance(rec, MessageIndex):
+                        if damaged is not None:
+                            damaged.channel_counts[rec.channel_id] = len(rec.records)
                         continue
-                    counts[topic] = counts.get(topic, 0) + 1
-                    if topics is None or topic in topics:
-                        yield topic, rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
-                elif isinstance(rec, Metadata):
-                    info.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Attachment):
-                    info.attachments[rec.name] = bytes(rec.data)
-                elif isinstance(rec, Footer):
+                    damaged = None
+                    if isinstance(rec, Chunk):
+                        if indexed and start not in indexed:
+                            raise McapError(f"a chunk at offset {start} that the chunk index does not know")
+                        try:
+                            new: dict[str, int] = {}
+                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known))
+                        except _STREAM_ERRORS as exc:
+                            ci = indexed.get(start)
+                            damaged = ChunkDamage(path, start, _reason(exc),
+                                                  ci.message_start_time if ci else rec.message_start_time,
+                                                  ci.message_end_time if ci else rec.message_end_time)
+                            info.damage.append(damaged)
+                            log.debug("%s: %s", path, damaged.line())
+                            continue
+                        for t, c in new.items():
+                            counts[t] = counts.get(t, 0) + c
+                        yield from got
+                    elif isinstance(rec, Message):
+                        topic = channels.get(rec.channel_id) or known.get(rec.channel_id)
+                        if topic is None:
+                            continue
+                        counts[topic] = counts.get(topic, 0) + 1
+                        if topics is None or topic in topics:
+                            yield topic, rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec.topic
+                    elif isinstance(rec, Metadata):
+                        _add_metadata(info, rec.name, rec.metadata)
+                    elif isinstance(rec, Attachment):
+                        info.attachments[rec.name] = bytes(rec.data)
+                    elif isinstance(rec, Footer):
+                        complete = True
+                break
+            except _STREAM_ERRORS as exc:
+                # A cut mid-record, garbage after the last complete chunk, or a damaged record
+                # that broke the stream: with a chunk index, go on at the next chunk.
+                # The record that failed began at or after ``start`` and before where the reading
+                # stopped: the last indexed chunk in between is the damaged one.
+                stop = max(f.tell(), start + 1)
+                inside = [o for o in starts if start <= o < stop]
+                ci = indexed[inside[-1]] if inside else None
+                at = ci.chunk_start_offset if ci else start
+                nxt = next((o for o in starts if o > at), None)
+                if not indexed:
+                    info.error = f"{type(exc).__name__}: {exc}"
+                    break
+                d = ChunkDamage(path, at, _reason(exc), ci.message_start_time if ci else None,
+                                ci.message_end_time if ci else None, _index_counts(f, size, ci) if ci else {})
+                if ci is None:  # the stream broke on a record between chunks: what it held is unknown
+                    d = dataclasses.replace(d, what="record")
+                info.damage.append(d)
+                log.debug("%s: %s", path, d.line())
+                damaged = None
+                if nxt is None:  # nothing but metadata and the (intact) summary after it
                     complete = True
-        except (McapError, struct.error, EOFError, ValueError) as exc:
-            # A cut mid-record, or garbage after the last complete chunk.
-            info.error = f"{type(exc).__name__}: {exc}"
-        except Exception as exc:  # zstd errors and the like on a damaged chunk
-            info.error = f"{type(exc).__name__}: {exc}"
+                    break
+                f.seek(nxt)
+                pos, skip_magic = nxt, True
+        if summary is not None:
+            _fill_from_indexes(f, size, summary, info)
+        for d in info.damage:
+            d.resolve({**known, **channels})
     info.recovered = not complete or bool(info.error)
+
+
+def _fill_from_indexes(f, size: int, summary: Summary, info: PartInfo) -> None:
+    """Metadata and attachments the stream could not reach (a damaged record before them), read
+    at their offsets in the summary's indexes."""
+    for mi in summary.metadata_indexes:
+        if mi.name not in info.metadata and mi.name not in info.untrusted:
+            try:
+                rec = _record_at(f, mi.offset, size)
+                if isinstance(rec, Metadata):
+                    _add_metadata(info, rec.name, rec.metadata)
+            except Exception:  # noqa: BLE001 - damaged too: absent
+                pass
+    for ai in summary.attachment_indexes:
+        if ai.name not in info.attachments:
+            try:
+                rec = _record_at(f, ai.offset, size)
+                if isinstance(rec, Attachment):
+                    info.attachments[rec.name] = bytes(rec.data)
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def _add_metadata(info: PartInfo, name: str, data: dict[str, str]) -> None:
+    outcome, clean = fmt.check_metadata(name, data)
+    info.integrity[name] = outcome
+    if outcome == fmt.CHECK_MISMATCH:
+        info.untrusted[name] = clean
+        log.warning("%s: metadata %s fails its integrity check: its values are not used", info.path, name)
+    else:
+        info.metadata[name] = clean
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    if "CRC" in text:
+        return "CRC mismatch"
+    if isinstance(exc, zstandard.ZstdError) or "decompress" in text.lower() or "zstd" in text.lower():
+        return f"decompression failed ({text})"
+    return f"{type(exc).__name__}: {text}"
 
 
 def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
@@ -219,14 +389,19 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
     before any of its messages is given out)."""
     info = info if info is not None else PartInfo(path)
     checked = False
+
+    def session() -> dict[str, str] | None:
+        return info.metadata.get(fmt.META_SESSION) or info.untrusted.get(fmt.META_SESSION)
+
     for item in read_messages(path, info, topics=topics):
-        if not checked and fmt.META_SESSION in info.metadata:
-            fmt.check_format_version(info.metadata[fmt.META_SESSION].get("format_version", "1"), str(path))
+        if not checked and session() is not None:
+            fmt.check_format_version(session().get("format_version", "1"), str(path))  # type: ignore[union-attr]
             checked = True
         yield item
-    if not checked and fmt.META_SESSION in info.metadata:
-        fmt.check_format_version(info.metadata[fmt.META_SESSION].get("format_version", "1"), str(path))
-    if fmt.META_SESSION not in info.metadata:
+    s = session()
+    if not checked and s is not None:
+        fmt.check_format_version(s.get("format_version", "1"), str(path))
+    if s is None:
         raise RecordingError(f"{path}: not a carbody recording (no {fmt.META_SESSION} metadata)"
                              + (f"; reading stopped: {info.error}" if info.error else ""))
 
@@ -259,10 +434,41 @@ def decode_event(msg: Message) -> EventRecord | None:
         return None
 
 
+@dataclass(frozen=True)
+class Loss:
+    """What a recording lost to damage, for every command to show (docs/recording-format.md,
+    "Damage and integrity"). Empty (``damaged`` False) for an intact recording; a part merely
+    cut short is ``recovered``, not damaged."""
+
+    chunks: int = 0  #: damaged chunks (or records between chunks) skipped
+    seconds: float = 0.0  #: acceleration lost: the largest over channels of samples / rate
+    spans_ns: tuple[tuple[int, int], ...] = ()  #: log-time range of each skipped chunk (where known)
+    samples: Mapping[str, int] = field(default_factory=dict)  #: samples lost per channel
+    fixes: int = 0  #: /gps/velocity records lost
+    positions: int = 0  #: /gps/fix records lost
+    nmea_lines: int = 0  #: /gps/nmea lines lost
+    events: int = 0  #: /logger/event records lost
+    #: metadata records failing their integrity check, "part-0000.mcap carbody.closing"
+    untrusted: tuple[str, ...] = ()
+    #: "ok" (every record checked), "unchecked" (some written without a check: before 1.2), "mismatch"
+    integrity: str = fmt.CHECK_OK
+    warnings: tuple[str, ...] = ()  #: one line each, for the commands to print
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.chunks or self.untrusted)
+
+    def to_json(self) -> dict:
+        return {"damaged": self.damaged, "chunks": self.chunks, "seconds": self.seconds,
+                "spans_ns": [list(x) for x in self.spans_ns], "samples": dict(self.samples), "fixes": self.fixes,
+                "positions": self.positions, "nmea_lines": self.nmea_lines, "events": self.events,
+                "untrusted_metadata": list(self.untrusted), "integrity": self.integrity, "warnings": list(self.warnings)}
+
+
 class Recording:
     """A part or a session. Construction scans every part once (GPS fixes and positions, events,
-    metadata);
-    acceleration is streamed on demand by :meth:`blocks`."""
+    metadata); acceleration is streamed on demand by :meth:`blocks`. What damage made it lose
+    is :attr:`loss`."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -295,10 +501,110 @@ class Recording:
             self.notes.append(f"topic(s) this carbody does not know ignored: {', '.join(topics)}")
         for note in self.notes:
             log.info("%s: %s", self.path, note)
+        trust_notes = self._resolve_untrusted()
         ids = {pi.session.get("session_id") for pi in self.parts}
         if len(ids) > 1:
             raise RecordingError(f"{self.path}: parts of different sessions mixed in one folder ({', '.join(sorted(map(str, ids)))})")
         self.fixes.sort(key=lambda r: r.receive_time_ns)
+        self.loss = self._loss(trust_notes)
+        for w in self.loss.warnings:
+            log.warning("%s", w)
+
+    def _resolve_untrusted(self) -> list[str]:
+        """Metadata that failed its check is not used: an intact copy from another part of the
+        session replaces it (every part repeats the metadata), a closing record stays absent
+        (the part reads as not closed), anything else is refused in one line."""
+        notes = []
+        for pi in self.parts:
+            for name, bad in pi.untrusted.items():
+                where = f"{pi.path.name}: metadata {name} fails its integrity check (changed since it was written)"
+                if name == fmt.META_CLOSING:
+                    notes.append(f"{where}: its values are not used (the part reads as not closed)")
+                    continue
+                sid = bad.get("session_id") if name == fmt.META_SESSION else None
+                copy = next((q for q in self.parts if q is not pi and name in q.metadata
+                             and (sid is None or q.metadata[name].get("session_id") == sid)), None)
+                if copy is None:
+                    raise RecordingError(f"{pi.path}: metadata {name} fails its integrity check (changed since it was "
+                                         f"written) and no other part holds an intact copy: its values cannot be trusted")
+                good = dict(copy.metadata[name])
+                if name == fmt.META_SESSION:
+                    m = fmt.PART_RE.match(pi.path.name)
+                    good["part_index"] = m[1].lstrip("0") or "0" if m else bad.get("part_index", "0")
+                pi.metadata[name] = good
+                notes.append(f"{where}: the intact copy in {copy.path.name} is used")
+        return notes
+
+    def _loss(self, trust_notes: list[str]) -> Loss:
+        outcomes = {o for pi in self.parts for o in pi.integrity.values()}
+        integrity = (fmt.CHECK_MISMATCH if fmt.CHECK_MISMATCH in outcomes
+                     else fmt.CHECK_UNCHECKED if fmt.CHECK_UNCHECKED in outcomes else fmt.CHECK_OK)
+        untrusted = tuple(f"{pi.path.name} {name}" for pi in self.parts for name in pi.untrusted)
+        damage = [d for pi in self.parts for d in pi.damage]
+        if not damage:
+            return Loss(untrusted=untrusted, integrity=integrity, warnings=tuple(trust_notes))
+        topics_lost: dict[str, int] = {}
+        for d in damage:
+            for t, n in d.messages.items():
+                topics_lost[t] = topics_lost.get(t, 0) + n
+        samples = self._samples_lost()
+        rate = self.session_start.sample_rate_hz or 0.0
+        seconds = max(samples.values(), default=0) / rate if rate else 0.0
+        warnings = list(trust_notes)
+        for pi in self.parts:
+            if not pi.damage:
+                continue
+            reasons = ", ".join(sorted({d.reason for d in pi.damage}))
+            lost = {t: sum(d.messages.get(t, 0) for d in pi.damage) for t in (fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT, fmt.TOPIC_NMEA)}
+            part_samples = self._samples_lost([pi])
+            n = max(part_samples.values(), default=0)
+            warnings.append(f"{pi.path.name}: {len(pi.damage)} damaged chunk(s) skipped ({reasons}): "
+                            f"{n / rate if rate else 0.0:.1f} s of acceleration ({n} samples per channel), "
+                            f"{lost[fmt.TOPIC_VELOCITY]} fix(es), {lost[fmt.TOPIC_EVENT]} event(s), "
+                            f"{lost[fmt.TOPIC_NMEA]} NMEA line(s) lost; the rest was read")
+        return Loss(chunks=len(damage), seconds=seconds,
+                    spans_ns=tuple((d.start_ns, d.end_ns) for d in damage if d.start_ns is not None and d.end_ns is not None),
+                    samples=samples, fixes=topics_lost.get(fmt.TOPIC_VELOCITY, 0), positions=topics_lost.get(fmt.TOPIC_FIX, 0),
+                    nmea_lines=topics_lost.get(fmt.TOPIC_NMEA, 0), events=topics_lost.get(fmt.TOPIC_EVENT, 0),
+                    untrusted=untrusted, integrity=integrity, warnings=tuple(warnings))
+
+    def _samples_lost(self, parts: list[PartInfo] | None = None) -> dict[str, int]:
+        """Samples per channel that damaged chunks took, in the damaged parts only: the part's
+        sample range (from the previous part's closing ``next_sample_index``, or 0 for part 0,
+        to its own closing's) less the samples read and the losses its readable GAP/OVERFLOW
+        events account for; at least the lost blocks the message index counts times the
+        median block length (a part without a usable closing record)."""
+        out = {c: 0 for c in self.channels}
+        losses = self.losses()
+        for k, pi in enumerate(self.parts):
+            if not pi.damage or (parts is not None and pi not in parts):
+                continue
+            blocks: dict[str, list[tuple[int, int]]] = {c: [] for c in self.channels}
+            want = {fmt.accel_topic(c): c for c in self.channels}
+            for t, msg in iter_part(pi.path, PartInfo(pi.path), topics=set(want)):
+                m = fmt.AccelBlock.FromString(msg.data)
+                blocks[want[t]].append((m.first_sample_index, m.sample_count or len(m.samples) // 4))
+            prev = self.parts[k - 1].closing if k > 0 else None
+            for c, bl in blocks.items():
+                first_end = [b[0] for b in bl], [b[0] + b[1] for b in bl]
+                lo: int | None = None
+                if prev and prev.get("next_sample_index", "").isdigit():
+                    lo = int(prev["next_sample_index"])
+                elif pi.session.get("part_index", "") in ("0", ""):
+                    lo = 0
+                elif bl:
+                    lo = min(first_end[0])
+                hi = int(pi.closing["next_sample_index"]) if pi.closing and pi.closing.get("next_sample_index", "").isdigit() else (
+                    max(first_end[1]) if bl else lo)
+                read = sum(b[1] for b in bl)
+                missing = 0
+                if lo is not None and hi is not None:
+                    accounted = sum(e.lost_samples for e in losses if lo <= e.sample_index < hi)
+                    missing = max(0, hi - lo - read - accounted)
+                median = int(np.median([b[1] for b in bl])) if bl else 0
+                est = sum(d.messages.get(fmt.accel_topic(c), 0) for d in pi.damage) * median
+                out[c] += max(missing, est)
+        return out
 
     @property
     def session(self) -> dict[str, str]:

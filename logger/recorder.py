@@ -242,7 +242,7 @@ class PartWriter:
             self._channel_ids[topic] = cid
             self._sequence[cid] = 0
         for name, data in header.items():
-            self._writer.add_metadata(name, dict(data))
+            self._writer.add_metadata(name, fmt.seal_metadata(name, data))
         if config_bytes:
             now = time.time_ns()
             self._writer.add_attachment(now, now, fmt.ATTACHMENT_CONFIG, "application/toml", config_bytes)
@@ -267,7 +267,7 @@ class PartWriter:
 
     def close(self, closing: Mapping[str, str]) -> None:
         try:
-            self._writer.add_metadata(fmt.META_CLOSING, dict(closing))
+            self._writer.add_metadata(fmt.META_CLOSING, fmt.seal_metadata(fmt.META_CLOSING, closing))
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())

@@ -202,7 +202,7 @@ def test_analyse_json_lists_the_sessions_that_failed(capsys, tmp_path, good_part
 
 
 def test_info_json_has_a_schema_version(capsys, good_part):
-    assert json.loads(run(capsys, "info", str(good_part), "--json")[1])["schema_version"] == 1
+    assert json.loads(run(capsys, "info", str(good_part), "--json")[1])["schema_version"] == 2
 
 
 def test_band_options_take_lo_colon_hi_and_the_old_comma(capsys, good_part):

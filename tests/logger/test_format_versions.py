@@ -100,7 +100,7 @@ def test_a_newer_major_version_is_refused_in_one_line(tmp_path, env, carbody):
 def test_the_writer_writes_the_current_version(tmp_path, record_fast, simulated_config):
     closing, _ = record_fast(tmp_path / "s", 2.0, simulated_config(simulation={"waveform": "two-resonance"}))
     rec = Recording(tmp_path / "s")
-    assert rec.session["format_version"] == fmt.FORMAT_VERSION == "1.1"
+    assert rec.session["format_version"] == fmt.FORMAT_VERSION == "1.2"
     assert rec.closing_record == fmt.Closing.from_metadata(closing.to_metadata())
     assert rec.closing_record.queue_seconds == 5.0 and rec.closing_record.failure == ""
 

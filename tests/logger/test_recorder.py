@@ -114,6 +114,24 @@ def test_part_cut_at_any_offset_recovers_a_prefix(session60, tmp_path):
     out, _, _ = session60
     full = (out / "part-0000.mcap").read_bytes()
     _, x_full = load_channel(Recording(out), "carbody_mid_z")
+    # Independently of the reader (mcap's own parser): the samples in the chunks that end
+    # before each offset. A cut part must give every one of them (issue 21: no complete chunk
+    # before the cut may be dropped).
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    with open(out / "part-0000.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+        cid = next(c.id for c in summary.channels.values() if c.topic == "/accel/carbody_mid_z")
+        ends = []
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(ci.chunk_start_offset)
+            chunk = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
+            n = sum(fmt.AccelBlock.FromString(r.data).sample_count for r in breakup_chunk(chunk)
+                    if getattr(r, "channel_id", None) == cid and hasattr(r, "data"))
+            ends.append((ci.chunk_start_offset + ci.chunk_length, n))
+
+    def complete_before(off):
+        return sum(n for end, n in ends if end <= off)
     rng = np.random.default_rng(0)
     offsets = sorted(set(rng.integers(8, len(full), 40).tolist()) | {9, 100, len(full) - 1, len(full) - 30})
     last = -1
@@ -130,6 +148,7 @@ def test_part_cut_at_any_offset_recovers_a_prefix(session60, tmp_path):
         idx, x = load_channel(rec, "carbody_mid_z")
         assert x.tobytes() == x_full[: len(x)].tobytes()
         assert np.array_equal(idx, np.arange(len(x)))
+        assert len(x) == complete_before(off), off  # every complete chunk before the cut, none after
         assert len(x) >= last
         last = len(x)
     assert last > 0.95 * len(x_full)
