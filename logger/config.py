@@ -228,6 +228,8 @@ def _convert(tp, value, where):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):  # TOML has nan and inf; no field of ours means either
+            raise ConfigError(f"{where}: must be a finite number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -264,6 +266,105 @@ def load_config(path: str | Path | None) -> tuple[RecordingConfig, bytes]:
     cfg = from_mapping(RecordingConfig, data)
     validate(cfg)
     return cfg, raw
+
+
+@dataclass(frozen=True)
+class Range:
+    """The allowed values of a numeric field: ``low``..``high``, each bound closed unless open."""
+
+    low: float
+    high: float
+    low_open: bool = False
+    high_open: bool = False
+    why: str = ""
+
+    def holds(self, v: float) -> bool:
+        return (v > self.low if self.low_open else v >= self.low) and (v < self.high if self.high_open else v <= self.high)
+
+    def text(self) -> str:
+        return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+#: The range of every numeric field of a recording configuration, by dotted path (``channels[*]``
+#: for every channel): checked at load with the path in the message, so no value can reach the
+#: recorder that makes it fail (issue 23: 1e12 S/s was a MemoryError, seed -1 a crash, nan and
+#: negative times were accepted). ``tests/logger/test_config.py`` checks that every numeric field
+#: of the dataclasses is here. Bounds are the physical or hardware limits where there are some,
+#: else generous sanity limits (marked "sanity").
+NUMERIC_RANGES: dict[str, Range] = {
+    "channels[*].sensitivity_mv_per_ms2": Range(0.0, 10_000.0, low_open=True, why="mV/(m/s²)"),
+    "channels[*].iepe_current_a": Range(0.0, 0.01, why="A"),
+    "channels[*].range_ms2": Range(0.0, 1e6, why="m/s² (0 = derived)"),
+    "channels[*].ac_coupling_hz": Range(0.0, 10.0, high_open=True, why="Hz (0 = none)"),
+    "channels[*].sensor_highpass_hz": Range(0.0, 10.0, high_open=True, why="Hz (0 = none)"),
+    "channels[*].position_m": Range(-50.0, 50.0, why="m along a carbody"),
+    "channels[*].polarity": Range(-1, 1, why="1 or -1"),
+    # NI DSA modules: the NI 9233 runs 2–50 kS/s, the 9234 up to 51.2 kS/s; 100 S/s is below any.
+    "daq.sample_rate_hz": Range(100.0, 102_400.0, why="S/s"),
+    "daq.buffer_seconds": Range(0.1, 3600.0, why="s"),
+    "daq.block_seconds": Range(0.0, 1.0, low_open=True, why="s"),
+    "daq.grpc_block_seconds": Range(0.0, 1.0, low_open=True, why="s"),
+    "daq.watchdog_seconds": Range(0.1, 600.0, why="s"),
+    "daq.settle_seconds": Range(0.0, 600.0, why="s"),
+    "daq.input_delay_samples": Range(0.0, 10_000.0, why="samples (sanity)"),
+    "daq.input_delay_us": Range(0.0, 1e6, why="µs (sanity)"),
+    "gps.baud": Range(300, 4_000_000, why="baud"),
+    "gps.rate_hz": Range(1, 10, why="Hz"),
+    "gps.max_speed_age_s": Range(0.0, 600.0, low_open=True, why="s"),
+    "gps.output_latency_s": Range(0.0, 5.0, why="s"),
+    "recorder.part_minutes": Range(0.0, 1440.0, low_open=True, why="min"),
+    "recorder.flush_seconds": Range(0.0, 1.0, low_open=True, why="s"),
+    "recorder.min_free_bytes": Range(0, 1e15, why="bytes"),
+    "recorder.stop_free_bytes": Range(0, 1e15, why="bytes"),
+    "recorder.queue_seconds": Range(0.5, 600.0, why="s"),
+    # numpy's generators take seeds >= 0; the legacy ones below 2**32
+    "simulation.seed": Range(0, 2**32 - 1),
+    "simulation.bounce_hz": Range(0.0, 100.0, low_open=True, why="Hz"),
+    "simulation.bending_hz": Range(0.0, 100.0, low_open=True, why="Hz"),
+    "simulation.bounce_damping": Range(0.0, 1.0, low_open=True, high_open=True, why="(fraction of critical)"),
+    "simulation.bending_damping": Range(0.0, 1.0, low_open=True, high_open=True, why="(fraction of critical)"),
+    "simulation.gps_latency_s": Range(0.0, 5.0, why="s"),
+    "simulation.track_level": Range(-1e6, 100.0, why="(< 0: the parameter set's; sanity)"),
+    "simulation.incoherent_ratio": Range(-1e6, 100.0, why="(< 0: the parameter set's; sanity)"),
+    "simulation.incoherent_wavelength_m": Range(-1e6, 1000.0, why="m (< 0: the parameter set's; sanity)"),
+    "simulation.contact_length_m": Range(-1e6, 1.0, why="m (< 0: the parameter set's; sanity)"),
+    "simulation.speed_fluctuation_kmh": Range(0.0, 50.0, why="km/h"),
+    "simulation.speed_fluctuation_s": Range(0.0, 3600.0, why="s"),
+    "simulation.sensor_noise_asd": Range(0.0, 1.0, why="(m/s²)/√Hz"),
+    "simulation.iepe_settling_ms2": Range(0.0, 10_000.0, why="m/s²"),
+    "simulation.gps_speed_noise_mps": Range(0.0, 10.0, why="m/s"),
+    "simulation.gps_latency_jitter_s": Range(0.0, 1.0, why="s"),
+    "simulation.gps_missing_epoch_rate": Range(0.0, 0.5, high_open=True),
+}
+
+
+def numeric_fields(cls=None, where: str = "") -> list[str]:
+    """The dotted paths of every numeric (int or float, not bool) field of a configuration."""
+    cls = cls or RecordingConfig
+    out = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        path = _join(where, f.name)
+        if dataclasses.is_dataclass(tp):
+            out += numeric_fields(tp, path)
+        elif typing.get_origin(tp) is tuple and dataclasses.is_dataclass(typing.get_args(tp)[0]):
+            out += numeric_fields(typing.get_args(tp)[0], f"{path}[*]")
+        elif tp in (int, float):
+            out.append(path)
+    return out
+
+
+def _check_ranges(cfg: RecordingConfig) -> None:
+    for path, rng in NUMERIC_RANGES.items():
+        section, name = path.split(".")
+        if section == "channels[*]":
+            items = [(f"channels[{i}].{name}", getattr(ch, name)) for i, ch in enumerate(cfg.channels)]
+        else:
+            items = [(path, getattr(getattr(cfg, section), name))]
+        for where, v in items:
+            if not (math.isfinite(v) and rng.holds(v)):
+                raise ConfigError(f"{where}: must be in {rng.text()}{' ' + rng.why if rng.why else ''}, got {v!r}")
 
 
 def validate(cfg: RecordingConfig) -> None:
@@ -333,6 +434,12 @@ def validate(cfg: RecordingConfig) -> None:
         raise ConfigError("simulation.speed_fluctuation_s: must be > 0 with a speed fluctuation")
     if not cfg.gps.max_speed_age_s > 0:
         raise ConfigError(f"gps.max_speed_age_s: must be > 0, got {cfg.gps.max_speed_age_s}")
+    _check_ranges(cfg)
+    if cfg.daq.sample_rate_hz * cfg.daq.block_seconds < 1:
+        raise ConfigError(f"daq.block_seconds: {cfg.daq.block_seconds:g} s at {cfg.daq.sample_rate_hz:g} S/s is less than one sample")
+    if cfg.daq.buffer_seconds < max(cfg.daq.block_seconds, cfg.daq.grpc_block_seconds):
+        raise ConfigError(f"daq.buffer_seconds: {cfg.daq.buffer_seconds:g} s must hold at least one block "
+                          f"({max(cfg.daq.block_seconds, cfg.daq.grpc_block_seconds):g} s)")
 
 
 def check_ni9233_rate(rate_hz: float) -> None:
