@@ -21,12 +21,16 @@ Framing rules (what a serial port and a capture file really contain, see docs/gp
   skipped as a whole (its payload may contain LF, NUL and ``$``), ending the current line.
   A ``b5 62`` whose frame does not check out is ordinary (garbage) data.
 - A line longer than :data:`MAX_LINE_BYTES` without an LF (wrong baud rate, binary noise) is
-  cut there, so that memory stays bounded and the raw bytes still reach the recording.
+  cut there: its first :data:`MAX_LINE_BYTES` bytes are returned (they reach the recording),
+  the rest up to the next line boundary (LF, NUL, ``$``, UBX frame) is discarded and counted
+  (``discarded_bytes``). Memory stays bounded and the work is linear in the input, however
+  long the line (every byte is looked at a bounded number of times).
 - ``#`` lines (comments in capture files) are returned as lines; :func:`parse_sentence`
   rejects them with reason ``"comment"``.
 
-Every byte that is not part of a skipped UBX frame or a line ending ends up in some returned
-line, so the recording keeps the raw material for a later re-parse.
+Every byte that is not part of a skipped UBX frame, a line ending or the discarded excess of an
+over-long line ends up in some returned line, so the recording keeps the raw material for a
+later re-parse.
 """
 
 from __future__ import annotations
@@ -38,8 +42,13 @@ import pynmea2
 
 from gps import GpsError
 
-#: Longest line the framer holds before cutting it (NMEA 0183 allows 82 characters).
-MAX_LINE_BYTES = 512
+#: NMEA 0183's longest sentence: 82 characters including ``$`` and CRLF (NMEA 0183 v4.10 §5.3).
+NMEA_MAX_SENTENCE_BYTES = 82
+#: Longest line the framer keeps: the rest of a longer line (wrong baud rate, binary noise, a
+#: missing LF) is discarded up to the next line boundary and counted (``cut_lines``,
+#: ``discarded_bytes``). Slack over the standard's 82 for proprietary sentences: MediaTek's
+#: ``$PMTKCHN`` is 203 bytes in gpsd's mtk-3301 capture.
+MAX_LINE_BYTES = 256
 #: Longest sentence accepted, without line ending. NMEA 0183 says 80 (82 with CRLF); some
 #: receivers exceed it slightly (long proprietary sentences), so allow a margin.
 MAX_SENTENCE_CHARS = 120
@@ -97,16 +106,19 @@ class LineFramer:
     """Split a byte stream into lines across reads; see the module docstring for the rules.
 
     ``counters``: ``bytes``, ``lines``, ``empty_lines``, ``nul_bytes``, ``ubx_frames``,
-    ``ubx_bytes``, ``split_lines`` (a ``$`` started a new line), ``cut_lines`` (too long).
+    ``ubx_bytes``, ``split_lines`` (a ``$`` started a new line), ``cut_lines`` (too long),
+    ``discarded_bytes`` (their excess), and ``work``: bytes copied or examined by the framer
+    (linear in the input: a test asserts it).
     """
 
     def __init__(self, max_line_bytes: int = MAX_LINE_BYTES):
         self.max_line_bytes = max_line_bytes
         self._buf = bytearray()  # bytes not yet examined (a possibly incomplete UBX frame)
         self._cur = bytearray()  # the line being assembled
+        self._discarding = False  # the current line was cut: drop bytes until a line boundary
         self.counters = dict.fromkeys(
             ("bytes", "lines", "empty_lines", "nul_bytes", "ubx_frames", "ubx_bytes",
-             "split_lines", "cut_lines"), 0)
+             "split_lines", "cut_lines", "discarded_bytes", "work"), 0)
 
     def feed(self, data: bytes) -> list[bytes]:
         self.counters["bytes"] += len(data)
@@ -121,6 +133,7 @@ class LineFramer:
         self._scan(out, final=True)
         if self._cur:
             self._end_line(out)
+        self._discarding = False
         return out
 
     def _end_line(self, out: list[bytes]) -> None:
@@ -134,14 +147,20 @@ class LineFramer:
         else:
             self.counters["empty_lines"] += 1
 
-    def _append(self, chunk, out: list[bytes]) -> None:
-        self._cur += chunk
-        while len(self._cur) > self.max_line_bytes:
-            rest = self._cur[self.max_line_bytes:]
-            del self._cur[self.max_line_bytes:]
+    def _append(self, buf: bytearray, i: int, j: int, out: list[bytes]) -> None:
+        """Add ``buf[i:j]`` to the current line; at most :attr:`max_line_bytes` are kept."""
+        if self._discarding:
+            self.counters["discarded_bytes"] += j - i
+            return
+        room = self.max_line_bytes - len(self._cur)
+        take = min(room, j - i)
+        self._cur += buf[i:i + take]
+        self.counters["work"] += take
+        if j - i > room:
             self.counters["cut_lines"] += 1
+            self.counters["discarded_bytes"] += j - i - room
             self._end_line(out)
-            self._cur += rest
+            self._discarding = True
 
     def _scan(self, out: list[bytes], final: bool) -> None:
         buf = self._buf
@@ -149,22 +168,29 @@ class LineFramer:
         while i < n:
             m = _SPECIAL.search(buf, i)
             if m is None:
-                self._append(buf[i:], out)
+                self.counters["work"] += n - i
+                self._append(buf, i, n, out)
                 i = n
                 break
             j = m.start()
+            self.counters["work"] += j - i + 1
             if j > i:
-                self._append(buf[i:j], out)
+                self._append(buf, i, j, out)
             c = buf[j]
             if c == 0x0A:  # LF
-                self._end_line(out)
+                if self._discarding:
+                    self._discarding = False
+                else:
+                    self._end_line(out)
                 i = j + 1
             elif c == 0x00:
+                self._discarding = False
                 self.counters["nul_bytes"] += 1
                 if self._cur:
                     self._end_line(out)
                 i = j + 1
             elif c == 0x24:  # '$' inside a line: a new sentence starts here
+                self._discarding = False
                 if self._cur:
                     self.counters["split_lines"] += 1
                     self._end_line(out)
@@ -174,19 +200,21 @@ class LineFramer:
                 size = self._ubx_size(buf, j)
                 if size is None:  # not enough bytes yet to decide
                     if final:
-                        self._append(buf[j:j + 1], out)
+                        self._append(buf, j, j + 1, out)
                         i = j + 1
                         continue
                     i = j
                     break
                 if size > 0:
+                    self._discarding = False
                     if self._cur:
                         self._end_line(out)
                     self.counters["ubx_frames"] += 1
                     self.counters["ubx_bytes"] += size
+                    self.counters["work"] += size
                     i = j + size
                 else:
-                    self._append(buf[j:j + 1], out)
+                    self._append(buf, j, j + 1, out)
                     i = j + 1
         del buf[:i]
 

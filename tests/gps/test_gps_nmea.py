@@ -1,11 +1,14 @@
 """Framing and strict parsing (gps.nmea)."""
 
+import time
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gps import GpsError
 from gps.nmea import (
+    MAX_LINE_BYTES,
     LineFramer,
     NmeaRejected,
     has_valid_checksum,
@@ -87,11 +90,40 @@ def test_incomplete_ubx_frame_at_end_is_returned_by_flush():
     assert b"".join(rest).replace(b"\x00", b"") == frame[:20].replace(b"\x00", b"")
 
 
-def test_endless_garbage_is_cut_to_bounded_lines():
-    out, fr = frame_all(b"\xff\xfe" * 2000)
-    assert all(len(line) <= 512 for line in out)
-    assert sum(map(len, out)) == 4000
-    assert fr.counters["cut_lines"] >= 7
+def test_endless_garbage_is_cut_to_one_bounded_line_and_the_rest_counted():
+    out, fr = frame_all(b"\xff\xfe" * 2000 + b"\n" + RMC + b"\r\n")
+    assert out == [(b"\xff\xfe" * 2000)[:MAX_LINE_BYTES], RMC]
+    assert fr.counters["cut_lines"] == 1 and fr.counters["discarded_bytes"] == 4000 - MAX_LINE_BYTES
+
+
+def _framing_cpu_s(n_bytes: int, read_size: int) -> float:
+    data = b"\xff" * n_bytes  # no line ending, no special byte
+    best = float("inf")
+    for _ in range(3):
+        fr = LineFramer()
+        t = time.process_time()
+        for i in range(0, n_bytes, read_size):
+            fr.feed(data[i:i + read_size])
+        fr.flush()
+        best = min(best, time.process_time() - t)
+    assert fr.counters["discarded_bytes"] == n_bytes - MAX_LINE_BYTES
+    return best
+
+
+@pytest.mark.parametrize("read_size", [4096, 4 << 20])  # a serial port's reads; a file read at once
+def test_a_long_line_without_an_end_is_framed_in_linear_time(read_size):
+    """Why: 1 MB took 5 s, 4 MB 28 s, 20 MB more than 10 min (quadratic). Linear: 4x the bytes
+    costs about 4x the time (quadratic would be 16x); loose bound, not a wall-clock threshold."""
+    t1, t4 = _framing_cpu_s(1 << 20, read_size), _framing_cpu_s(4 << 20, read_size)
+    assert t4 < 8 * max(t1, 1e-3), (t1, t4)
+
+
+def test_twenty_megabytes_without_a_newline_through_gps_file(tmp_path):
+    from gps.fix import parse_capture
+
+    fixes, c = parse_capture(b"\xab" * (20 << 20) + b"\n" + RMC + b"\r\n")
+    assert c["framer_lines"] == 2 and c["framer_discarded_bytes"] == (20 << 20) - MAX_LINE_BYTES
+    assert c["framer_work"] <= 2 * (20 << 20)  # each byte looked at a bounded number of times
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)

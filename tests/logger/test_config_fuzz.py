@@ -163,3 +163,9 @@ def test_the_reported_values_are_refused_with_their_field(tmp_path, section, key
     p.write_text(to_toml(doc), "utf-8")
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         load_config(p)
+
+
+def test_every_numeric_field_has_a_range():
+    from logger.config import NUMERIC_RANGES, numeric_fields
+
+    assert set(numeric_fields()) == set(NUMERIC_RANGES)
