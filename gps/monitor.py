@@ -23,8 +23,11 @@ class FixMonitor:
         self.state = "unknown"
         self._last_data_ns: int | None = None
         self._lost_since_ns: int | None = None
+        self._event_ns: int | None = None  # time of the last event given out
 
     def _event(self, kind: str, now_ns: int, message: str) -> SourceEvent:
+        now_ns = max(now_ns, self._event_ns or 0)  # events in time order
+        self._event_ns = now_ns
         return SourceEvent(kind, now_ns, message, source=self.source)
 
     def on_data(self, now_ns: int) -> None:
@@ -33,6 +36,10 @@ class FixMonitor:
     def on_fix(self, fix, now_ns: int | None = None) -> list[SourceEvent]:
         now = fix.receive_time_ns if now_ns is None else now_ns
         self._last_data_ns = now if self._last_data_ns is None else max(self._last_data_ns, now)
+        if self._event_ns is not None and now < self._event_ns:
+            # Received before the last state change was declared (an epoch completed late, e.g.
+            # by the first sentence after a replug): it changes nothing, events stay in order.
+            return []
         if fix.valid:
             if self.state == "fix":
                 return []

@@ -373,6 +373,8 @@ class Recorder:
         self._speed: tuple[float, int] | None = None  # (m/s, host receive time ns) of last valid fix
         self._fix_state = "none"  # none | valid | lost
         self._last_fix_ns: int | None = None
+        self._gps_lost_ns: int | None = None  # when the fix was declared lost (None: not lost)
+        self._gps_event_ns = 0  # time of the last GPS_LOST / GPS_REGAINED written
         self._assembler = FixAssembler()
         self._epoch_first: dict[float, int] = {}  # UTC time of day -> first receive time (ns)
         self._last_flush_index = 0
@@ -694,21 +696,33 @@ class Recorder:
                 self._tap_call(tap, "fix", tf)
         if fix.valid:
             self.counters.valid_fixes += 1
+        if self._gps_lost_ns is not None and t < self._gps_lost_ns:
+            # Received before the loss was declared (an epoch completed late): recorded above,
+            # but it neither regains the fix nor feeds the live speed tag.
+            return
+        if fix.valid:
             self._last_fix_ns = t
             if speed_known:
                 self._speed = (float(fix.speed_mps), t)
             if self._fix_state == "lost":
-                self._event(SourceEvent("GPS_REGAINED", t, f"fix regained ({fix.satellites or 0} satellites)", source="gps"))
+                self._gps_event("GPS_REGAINED", t, f"fix regained ({fix.satellites or 0} satellites)")
             self._fix_state = "valid"
         elif self._fix_state == "valid":
             self._fix_state = "lost"
-            self._event(SourceEvent("GPS_LOST", t, "receiver reports no fix", source="gps"))
+            self._gps_event("GPS_LOST", t, "receiver reports no fix")
+
+    def _gps_event(self, kind: str, t: int, message: str) -> None:
+        """A GPS state event, its time never before the previous one's (events in time order)."""
+        t = max(t, self._gps_lost_ns or 0, self._gps_event_ns)
+        self._gps_event_ns = t
+        self._gps_lost_ns = t if kind == "GPS_LOST" else None
+        self._event(SourceEvent(kind, t, message, source="gps"))
 
     def _check_gps_timeout(self, now_ns: int) -> None:
         if self._fix_state == "valid" and self._last_fix_ns is not None:
             if (now_ns - self._last_fix_ns) / 1e9 > self.cfg.gps.max_speed_age_s:
                 self._fix_state = "lost"
-                self._event(SourceEvent("GPS_LOST", now_ns, f"no valid fix for more than {self.cfg.gps.max_speed_age_s:g} s", source="gps"))
+                self._gps_event("GPS_LOST", now_ns, f"no valid fix for more than {self.cfg.gps.max_speed_age_s:g} s")
 
     def _event(self, ev: SourceEvent) -> None:
         self.counters.events += 1

@@ -140,3 +140,18 @@ def test_file_json_on_every_capture(path, capsys):
     fixes, _ = parse_capture(path.read_bytes())
     assert [r["speed_mps"] for r in recs] == [f.speed_mps for f in fixes]
     assert "fixes" in capsys.readouterr().err  # the counters line
+
+
+def test_monitor_a_fix_received_before_a_silence_loss_does_not_regain_it():
+    """Why (issue 23): GPS_REGAINED stamped 9.71 s after a GPS_LOST at 13.0 s. An epoch cut
+    by a vanished receiver and completed after the replug carries its old receive time."""
+    from types import SimpleNamespace
+
+    m = FixMonitor(silence_s=3.0)
+    s = 1_000_000_000
+    assert [e.kind for e in m.on_fix(SimpleNamespace(valid=True, receive_time_ns=9 * s))] == ["GPS_REGAINED"]
+    lost = m.poll(13 * s)
+    assert [e.kind for e in lost] == ["GPS_LOST"] and lost[0].time_ns == 13 * s
+    assert m.on_fix(SimpleNamespace(valid=True, receive_time_ns=int(9.71 * s))) == []  # stale: nothing
+    back = m.on_fix(SimpleNamespace(valid=True, receive_time_ns=15 * s))
+    assert [(e.kind, e.time_ns) for e in back] == [("GPS_REGAINED", 15 * s)]

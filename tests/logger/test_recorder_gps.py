@@ -135,6 +135,17 @@ def test_unplug_and_replug_the_receiver_during_a_recording(tmp_path, device, sim
     # Fixes before the unplug and after the replug.
     times = [f.receive_time_ns for f in rec.fixes]
     assert any(t < marks["unplug"] for t in times) and any(t > marks["replug"] for t in times)
+    # Why (issue 23): after the receiver vanished, GPS_REGAINED was stamped before the GPS_LOST
+    # it ended (an epoch from before the loss, completed after the replug). GPS state events are
+    # in time order, alternate, and the regain is after the replug.
+    gps_events = [e for e in rec.events if e.kind in ("GPS_LOST", "GPS_REGAINED")]
+    print([(e.kind, (e.time_ns - marks["unplug"]) / 1e9, e.message) for e in rec.events])
+    assert [e.time_ns for e in gps_events] == sorted(e.time_ns for e in gps_events)
+    assert all(a.kind != b.kind for a, b in zip(gps_events, gps_events[1:]))
+    lost = [e for e in gps_events if e.kind == "GPS_LOST" and e.time_ns > marks["unplug"]]
+    assert lost, "no GPS_LOST after the unplug"
+    regained = [e for e in gps_events if e.kind == "GPS_REGAINED" and e.time_ns > lost[0].time_ns]
+    assert regained and regained[0].time_ns > marks["replug"]
 
 
 class BrokenReceiver:
@@ -160,3 +171,64 @@ def test_a_gps_failure_does_not_end_the_recording(tmp_path, simulated_config):
     assert int(closing["samples_per_channel"]) == 10_000
     rec = Recording(tmp_path / "s")
     assert [e.kind for e in rec.events if e.kind == "ERROR"] == ["ERROR"]
+
+
+def test_a_receiver_vanishing_mid_epoch_gives_gps_events_in_time_order(tmp_path, device, simulated_config):
+    """Why (issue 23): after a pty receiver vanished, GPS_REGAINED was stamped 9.71 s, after a
+    GPS_LOST at 13.0 s: the epoch cut by the unplug was completed by the first sentence after
+    the replug and, valid, 'regained' the fix at its old receive time. The receiver here
+    vanishes after the RMC and VTG of an epoch, for longer than gps.max_speed_age_s."""
+    cfg = simulated_config(simulation={"waveform": "two-resonance"}, gps={"port": str(device.link)})
+    train = SimulatedTrain(cfg, fast=False, emit_gps=False)
+    gps = SerialReceiver(str(device.link), 9600)
+    device.plug()
+    sim = NmeaSimulator(SpeedProfile.build(), time.time_ns() // 1_000_000_000 * 1_000_000_000)
+    stop = threading.Event()
+    marks = {}
+
+    def receiver():
+        for k in range(40):
+            if stop.is_set():
+                return
+            lines = sim.epoch(k)[1]
+            if k == 3:
+                device.write(b"".join(lines[:2]))  # RMC, VTG: the epoch is cut here
+                time.sleep(0.2)
+                marks["unplug"] = time.time_ns()
+                device.unplug()
+                stop.wait(4.5)
+                device.plug()
+                marks["replug"] = time.time_ns()
+                continue
+            if device.master is not None:
+                try:
+                    device.write(b"".join(lines))
+                except OSError:
+                    pass
+            stop.wait(0.5)
+
+    rec_stop = threading.Event()
+    out = tmp_path / "s"
+    result = {}
+    recorder = threading.Thread(target=lambda: result.update(Recorder(cfg, out, train, gps).run(stop_event=rec_stop)))
+    recorder.start()
+    feeder = threading.Thread(target=receiver, daemon=True)
+    feeder.start()
+    deadline = time.monotonic() + 30
+    while "replug" not in marks and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(3.0)
+    rec_stop.set()
+    stop.set()
+    recorder.join(timeout=20)
+    feeder.join(timeout=5)
+    rec = Recording(out)
+    gps_events = [e for e in rec.events if e.kind in ("GPS_LOST", "GPS_REGAINED")]
+    assert [e.time_ns for e in gps_events] == sorted(e.time_ns for e in gps_events)
+    assert all(a.kind != b.kind for a, b in zip(gps_events, gps_events[1:]))
+    lost = [e for e in gps_events if e.kind == "GPS_LOST" and e.time_ns > marks["unplug"]]
+    assert len(lost) == 1 and lost[0].time_ns < marks["replug"]
+    regained = [e for e in gps_events if e.kind == "GPS_REGAINED" and e.time_ns > lost[0].time_ns]
+    assert regained and regained[0].time_ns > marks["replug"]
+    # the cut epoch's fix is recorded all the same, with its own (earlier) time
+    assert any(marks["unplug"] - 1_000_000_000 < f.receive_time_ns < marks["unplug"] for f in rec.fixes)
