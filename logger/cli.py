@@ -332,7 +332,7 @@ def cmd_record(opts: RecordOptions, waveform_factory: WaveformFactory | None = N
             signal.signal(s, h)
     kind = {"disk": " [disk/OS error]", "internal": " [internal error]", "source": " [source error]"}.get(closing.failure, "")
     print(f"{where}: {closing.exit_status}{kind} ({closing.reason}); {closing.parts} part(s), "
-          f"{closing.samples_per_channel} samples per channel, {closing.lost_samples} lost, "
+          f"{closing.samples_per_channel} samples per channel on disk, {closing.lost_samples} lost, "
           f"{closing.valid_fixes}/{closing.fixes} valid fixes"
           + (f", {closing.marks} mark(s)" if closing.marks else ""))
     return exit_status(closing)

@@ -25,6 +25,7 @@ import dataclasses
 import datetime as dt
 import json
 import logging
+import math
 import os
 import queue
 import shutil
@@ -34,7 +35,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -66,6 +67,13 @@ SOFTWARE_VERSION = _software_version()
 STALL_GRACE_S = 30.0
 #: How often (wall seconds) the free disk space is checked during a recording.
 DISK_CHECK_INTERVAL_S = 5.0
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
@@ -217,6 +225,47 @@ class RecordingTap(Protocol):
     def close(self) -> Mapping[str, int]: ...
 
 
+class DiskBudget:
+    """Free disk space during a recording, tracked from the bytes written (issue 23): the
+    operating system's figure is read every :data:`DISK_CHECK_INTERVAL_S` and at once whenever
+    the estimate (last figure − bytes written since) comes near ``stop_free_bytes``, so a fast
+    fill cannot run the disk full between two polls. ``low()`` says when to stop: while what the
+    part still needs to close (``reserve``: the chunk in memory, the summary) fits above
+    ``stop_free_bytes``."""
+
+    def __init__(self, path: Path, stop_free_bytes: int, usage: Callable[[Path], Any] | None = None):
+        self.path = path
+        self.stop_free_bytes = int(stop_free_bytes)
+        self._usage = usage or (lambda p: shutil.disk_usage(p))
+        self._free: int | None = None  # the last figure read
+        self._written_at = 0  # bytes written when it was read
+        self._polled = -math.inf
+        self.polls = 0
+
+    def _poll(self, written: int) -> int | None:
+        self._polled = time.monotonic()
+        try:
+            free = int(self._usage(self.path).free)
+        except OSError:
+            return None
+        self.polls += 1
+        self._free, self._written_at = free, written
+        return free
+
+    def estimate(self, written: int) -> int | None:
+        return None if self._free is None else self._free - (written - self._written_at)
+
+    def low(self, written: int, reserve: int) -> str | None:
+        est = self.estimate(written)
+        due = time.monotonic() - self._polled >= DISK_CHECK_INTERVAL_S
+        if due or est is None or est - reserve < self.stop_free_bytes:
+            est = self._poll(written)
+        if est is not None and est - reserve < self.stop_free_bytes:
+            return (f"disk almost full: {max(est, 0) / 1e6:.0f} MB free (recorder.stop_free_bytes = "
+                    f"{self.stop_free_bytes / 1e6:.0f} MB); the part is closed while it still can be")
+        return None
+
+
 class PartWriter:
     """One MCAP part. Created exclusively (never overwrites), metadata first, then messages.
 
@@ -247,6 +296,7 @@ class PartWriter:
             now = time.time_ns()
             self._writer.add_attachment(now, now, fmt.ATTACHMENT_CONFIG, "application/toml", config_bytes)
         self.bytes_written = 0
+        self.chunks = 0
         self.sync()
 
     def write(self, topic: str, log_time_ns: int, publish_time_ns: int, data: bytes) -> None:
@@ -259,6 +309,15 @@ class PartWriter:
     def flush(self) -> None:
         """Finalise the chunk in progress and hand it to the OS (survives kill -9)."""
         self._writer.flush()
+        self.chunks += 1
+
+    @property
+    def file_bytes(self) -> int:
+        """Bytes handed to the file so far (its position)."""
+        try:
+            return self._file.tell()
+        except (OSError, ValueError):
+            return 0
 
     def sync(self) -> None:
         """flush() and fsync (survives a power cut)."""
@@ -381,7 +440,10 @@ class Recorder:
         self._last_flush_wall = 0.0
         self._last_fsync_wall = 0.0
         self._last_status_wall = 0.0
-        self._last_disk_check = 0.0
+        self._disk: DiskBudget | None = None
+        self._bytes_closed_parts = 0  # bytes of the parts closed by rotation
+        self._durable = (0, 0)  # (next_sample_index, lost_samples) as of the last successful flush
+        self._write_failed = False  # a write to the current part failed: it is not written to again
         self._rms_window: collections.deque[tuple[int, float]] = collections.deque()  # (samples, sum of squares), ≈ last 1 s
         self._now_ns = 0
         self._wall_start = 0.0
@@ -493,6 +555,10 @@ class Recorder:
         except OSError as exc:
             status, failure = "fail", "disk"
             reason = str(exc) if isinstance(exc, PartError) else f"disk/OS error: write failed: {exc.strerror or exc}"
+            # A write failed: the part's file may end in a partial chunk. Nothing more is
+            # written to it (a closing after that would claim what is not there); it is left
+            # for recovery with what the last successful flush put on disk.
+            self._write_failed = not isinstance(exc, PartError)
             log.error("recording failed: %s", reason)
         except Exception as exc:  # never crash in the field: end the part cleanly, say why
             status, failure = "fail", "internal"
@@ -500,7 +566,7 @@ class Recorder:
             log.error("recording failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
         finally:
             self._stop_sources(started)
-            if self._part is not None:
+            if self._part is not None and not self._write_failed:
                 self._drain()
         return self._finish(status, reason, failure)
 
@@ -832,9 +898,11 @@ class Recorder:
         self._event(SourceEvent("ROTATION", t_ns, f"continues in part {index:04d}", source="recorder"))
         try:
             old.close(self._closing("continued", "rotation").to_metadata())
+            self._durable = (self._next_index, self.counters.lost_samples)
         except OSError as exc:
             old.abandon()  # readable by recovery; the session goes on in the new part
             log.error("could not close %s: %s", old.path, exc.strerror or exc)
+        self._bytes_closed_parts += _size(old.path)
         self._part, self._part_index = new, index
         self._event(SourceEvent("ROTATION", t_ns, f"continued from part {index - 1:04d}", source="recorder"))
 
@@ -845,7 +913,7 @@ class Recorder:
         for ev in events:
             self._event(ev)
         if events:
-            self._part.flush()  # a mark is on disk before `carbody mark` says so
+            self._flush_part()  # a mark is on disk before `carbody mark` says so
             self._inbox.acknowledge()
 
     def _housekeeping(self) -> None:
@@ -854,7 +922,7 @@ class Recorder:
         flush_s = self.cfg.recorder.flush_seconds
         data_due = (self._next_index - self._last_flush_index) >= flush_s * self._rate
         if data_due or wall - self._last_flush_wall >= flush_s:
-            self._part.flush()
+            self._flush_part()
             self._last_flush_index = self._next_index
             self._last_flush_wall = wall
             if wall - self._last_fsync_wall >= self.fsync_interval_s:
@@ -865,19 +933,29 @@ class Recorder:
             self.status(self._status(wall))
 
     def _disk_low(self) -> str | None:
-        """Checked every few seconds: a nearly full disk ends the recording while the part can
-        still be closed properly."""
-        wall = time.monotonic()
-        if wall - self._last_disk_check < DISK_CHECK_INTERVAL_S:
-            return None
-        self._last_disk_check = wall
-        try:
-            free = shutil.disk_usage(self.session_dir).free
-        except OSError:
-            return None
-        if free < self.cfg.recorder.stop_free_bytes:
-            return f"disk almost full: {free / 1e6:.0f} MB free (recorder.stop_free_bytes = {self.cfg.recorder.stop_free_bytes / 1e6:.0f} MB)"
-        return None
+        """After every item: a nearly full disk ends the recording while the part can still be
+        closed properly (:class:`DiskBudget`: tracked from the bytes written)."""
+        if self._disk is None:
+            self._disk = DiskBudget(self.session_dir, self.cfg.recorder.stop_free_bytes)
+        return self._disk.low(self._bytes_written(), self._close_reserve())
+
+    def _bytes_written(self) -> int:
+        return self._bytes_closed_parts + (self._part.file_bytes if self._part is not None else 0)
+
+    def _close_reserve(self) -> int:
+        """Bytes the current part may still need to close: the data not yet written (the chunk
+        in memory, at most about two flush intervals, and the queue) and its summary (chunk and
+        message indexes, ~64 bytes per channel and chunk) and closing record."""
+        per_s = self._rate * max(len(self._channels), 1) * 4
+        pending = per_s * (2 * self.cfg.recorder.flush_seconds + self.queue.depth_s)
+        chunks = self._part.chunks if self._part is not None else 0
+        return int(pending + 64 * (len(self._channels) + 4) * (chunks + 1) + 65_536)
+
+    def _flush_part(self) -> None:
+        """Flush the current part; what was counted until now is then on disk (the closing
+        summary says what is on disk, not what was queued)."""
+        self._part.flush()
+        self._durable = (self._next_index, self.counters.lost_samples)
 
     def _rms_1s(self) -> float | None:
         n = sum(k for k, _ in self._rms_window)
@@ -907,10 +985,26 @@ class Recorder:
             live_dropped=self._live_dropped(),
         )
 
+    def _on_disk(self, closing: fmt.Closing) -> fmt.Closing:
+        """The closing figures of a part that could not be closed: what its last successful
+        flush put on disk (what a reader recovers), not what was counted or queued after it."""
+        index, lost = self._durable
+        if (index, lost) == (closing.next_sample_index, closing.lost_samples):
+            return closing
+        log.warning("%d samples per channel counted after the last successful write are not on disk",
+                    closing.next_sample_index - index)
+        return dataclasses.replace(closing, samples_per_channel=index - lost, next_sample_index=index, lost_samples=lost,
+                                   extra={**closing.extra, "samples_not_written": str(closing.next_sample_index - index)})
+
     def _live_dropped(self) -> int:
         return self._tap_counts["dropped"] + sum(int(getattr(t, "dropped", 0) or 0) for t in self.taps)
 
     def _finish(self, status: str, reason: str, failure: str = "") -> fmt.Closing:
+        if self._part is not None and self._write_failed:
+            self._close_taps()
+            self._part.abandon()
+            self._part = None
+            return self._on_disk(self._closing(status, reason, failure))
         if self._part is not None:
             try:
                 for fix in self._assembler.flush():
@@ -932,8 +1026,8 @@ class Recorder:
                 # Disk full while closing: the part stays readable by recovery.
                 log.error("could not close %s: %s", self._part.path, exc)
                 self._part.abandon()
-                closing = dataclasses.replace(closing, exit_status="fail", failure=closing.failure or "disk",
-                                              reason=f"{reason}; closing failed: {exc.strerror or exc}")
+                closing = self._on_disk(dataclasses.replace(closing, exit_status="fail", failure=closing.failure or "disk",
+                                                            reason=f"{reason}; closing failed: {exc.strerror or exc}"))
             except Exception as exc:  # noqa: BLE001 - the file is closed whatever happens
                 log.error("could not close %s: %r", self._part.path, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                 self._part.abandon()

@@ -15,6 +15,18 @@ from logger import ConfigError
 from logger.config import load_config
 from processing.cli import main
 
+@pytest.fixture(autouse=True)
+def _no_handler_left_behind():
+    """main() in-process installs its stderr handler (captured here): remove it afterwards."""
+    import logging
+
+    yield
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        if getattr(h, "_carbody", False):
+            root.removeHandler(h)
+
+
 DEFAULT = tomllib.loads((Path(__file__).resolve().parents[2] / "logger" / "default.toml").read_text("utf-8"))
 
 

@@ -205,6 +205,48 @@ def test_full_disk_ends_the_recording_cleanly(tmp_path, env, carbody):
     info = json.loads(subprocess.run([*carbody, "info", str(out), "--json"], env=env, capture_output=True, text=True, check=True).stdout)
     assert info["recovered"] is True
     assert info["duration_s"] > 10  # ~400 kB of the part were written before the error
+    # Why (issue 23): the summary said 67 600 samples where 61 200 were on disk. It says what is.
+    said = int(r.stdout.split(" samples per channel on disk")[0].rsplit(" ", 1)[1])
+    assert said == info["channels"][0]["samples"], (said, info["channels"][0]["samples"])
+
+
+def _tmpfs(path, size):
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root on Linux)")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="a small real filesystem: tmpfs")
+def test_a_fast_fill_of_a_small_disk_closes_the_part_before_it_is_full(tmp_path, env, carbody):
+    """Why (issue 23): free space was read every 5 s, so a fast fill ran the disk full between
+    two readings and left the part unclosed. Tracked from the bytes written, the recording stops
+    below recorder.stop_free_bytes with the part properly closed, on a real 3 MB filesystem
+    that the fast simulation fills in about a second."""
+    disk = tmp_path / "disk"
+    _tmpfs(disk, "3m")
+    try:
+        cfg = tmp_path / "c.toml"
+        cfg.write_text("[recorder]\nmin_free_bytes = 0\nstop_free_bytes = 500000\n")
+        out = disk / "s"
+        r = subprocess.run([*carbody, "record", "--simulate", "--fast", "--out", str(out), "--config", str(cfg), "--quiet"],
+                           env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 1, r.stderr
+        assert "disk almost full" in r.stdout and "write failed" not in r.stdout, r.stdout
+        rec = Recording(out)
+        assert not rec.recovered and [p.closing["failure"] for p in rec.parts][-1] == "disk"
+        said = int(r.stdout.split(" samples per channel on disk")[0].rsplit(" ", 1)[1])
+        _, x = load_channel(rec, "carbody_mid_z")
+        assert said == len(x) and len(x) > 60 * 2000  # most of the 3 MB used
+        assert _shutil_free(disk) >= 400_000
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def _shutil_free(path):
+    import shutil
+
+    return shutil.disk_usage(path).free
 
 
 def test_status_line_figures(tmp_path, record_fast):
@@ -283,15 +325,18 @@ def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, sim
     assert not any(r.exc_info for r in errors)
 
 
-def test_a_damaged_chunk_ends_the_read_there_and_keeps_what_came_before(session60, tmp_path):
+def test_a_damaged_chunk_is_skipped_and_the_rest_read(session60, tmp_path):
+    """Issue 23: one flipped byte used to end the read at its chunk (half the part gone, said
+    nowhere). The chunk is skipped, the rest read, the loss counted."""
     out, _, _ = session60
     data = bytearray((out / "part-0000.mcap").read_bytes())
-    _, x_full = load_channel(Recording(out), "carbody_mid_z")
+    idx_full, x_full = load_channel(Recording(out), "carbody_mid_z")
     data[len(data) // 2] ^= 0xFF  # one flipped bit pattern in the middle of the data section
     p = tmp_path / "damaged.mcap"
     p.write_bytes(bytes(data))
     rec = Recording(p)
-    assert rec.recovered and rec.parts[0].error
+    assert not rec.recovered and rec.closing["exit_status"] == "success"
     idx, x = load_channel(rec, "carbody_mid_z")
-    assert 0.3 * len(x_full) < len(x) < 0.7 * len(x_full)
-    assert x.tobytes() == x_full[: len(x)].tobytes()  # nothing after the damage, nothing wrong before it
+    assert 0.99 * len(x_full) < len(x) < len(x_full)
+    assert rec.loss.chunks == 1 and rec.loss.samples["carbody_mid_z"] == len(x_full) - len(x)
+    assert x.tobytes() == x_full[np.isin(idx_full, idx)].tobytes()  # nothing wrong before or after
