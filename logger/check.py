@@ -223,20 +223,40 @@ def _acquire_items(cfg, src, seconds, progress) -> list[Item]:
     return items
 
 
-def _signal_item(ch, d, x: np.ndarray) -> Item:
-    name = f"signal {ch.name}"
-    s_v = ch.sensitivity_mv_per_ms2 * 1e-3
-    floor = NOISE_FLOOR_V_RMS.get(d.daq_module, NOISE_FLOOR_V_RMS["NI 9233"]) / s_v
-    rms = float(np.sqrt(np.mean((x - x.mean()) ** 2)))
-    peak = float(np.max(np.abs(x)))
-    rng = float(d.extra.get("range_ms2", "0") or 0)
+@dataclass(frozen=True)
+class SignalJudgement:
+    """The verdict on a stretch of one channel's signal: ``ok``, ``dead`` or ``saturated``."""
+
+    verdict: str
+    text: str  # "r.m.s. … m/s², peak … m/s²[: why]"
+
+
+def judge_signal(rms: float, peak: float, *, sensitivity_mv_per_ms2: float, daq_module: str = "",
+                 range_ms2: float = 0.0) -> SignalJudgement:
+    """The signal test (pure): *dead* when the r.m.s. about the mean is at most ``DEAD_FACTOR``
+    × the module's noise floor (in m/s² through the sensitivity), *saturated* when the peak
+    reaches ``SATURATION_FRACTION`` of the ±range (0: unknown, not judged). Used by
+    ``carbody check`` and by the recorder on the running signal."""
+    floor = NOISE_FLOOR_V_RMS.get(daq_module, NOISE_FLOOR_V_RMS["NI 9233"]) / (sensitivity_mv_per_ms2 * 1e-3)
     text = f"r.m.s. {rms:.4g} m/s², peak {peak:.4g} m/s²"
     if rms <= DEAD_FACTOR * floor:
-        return Item(name, "FAIL", f"{text}: at the module's noise floor (≤ {DEAD_FACTOR:g} × {floor:.2g} m/s²): "
-                    "dead — sensor or cable unplugged?")
-    if rng and peak >= SATURATION_FRACTION * rng:
-        return Item(name, "FAIL", f"{text}: reaches the ±{rng:.4g} m/s² range: saturated")
-    return Item(name, "PASS", text)
+        return SignalJudgement("dead", f"{text}: at the module's noise floor (≤ {DEAD_FACTOR:g} × {floor:.2g} m/s²): "
+                               "dead — sensor or cable unplugged?")
+    if range_ms2 and peak >= SATURATION_FRACTION * range_ms2:
+        return SignalJudgement("saturated", f"{text}: reaches the ±{range_ms2:.4g} m/s² range: saturated")
+    return SignalJudgement("ok", text)
+
+
+def signal_stats(x: np.ndarray) -> tuple[float, float]:
+    """(r.m.s. about the mean, peak |x|) of one channel's samples."""
+    return float(np.sqrt(np.mean((x - x.mean()) ** 2))), float(np.max(np.abs(x)))
+
+
+def _signal_item(ch, d, x: np.ndarray) -> Item:
+    rms, peak = signal_stats(x)
+    j = judge_signal(rms, peak, sensitivity_mv_per_ms2=ch.sensitivity_mv_per_ms2, daq_module=d.daq_module,
+                     range_ms2=float(d.extra.get("range_ms2", "0") or 0))
+    return Item(f"signal {ch.name}", "PASS" if j.verdict == "ok" else "FAIL", j.text)
 
 
 # ---- GPS ---------------------------------------------------------------------------------------

@@ -142,6 +142,7 @@ def format_status(s, width: int) -> str:
     fields = [  # (priority: lower is dropped last, text)
         (0, f"{s.data_s:6.0f} s"),
         (0, f"lost {s.lost_samples}"),
+        (0, getattr(s, "signal_warning", "")),
         (1, speed),
         (1, f"queue {s.queue_s:.1f}/{s.queue_capacity_s:g} s"),
         (2, f"rms {rms} m/s²"),
@@ -335,6 +336,9 @@ def cmd_record(opts: RecordOptions, waveform_factory: WaveformFactory | None = N
           f"{closing.samples_per_channel} samples per channel on disk, {closing.lost_samples} lost, "
           f"{closing.valid_fixes}/{closing.fixes} valid fixes"
           + (f", {closing.marks} mark(s)" if closing.marks else ""))
+    for verdict in ("dead", "saturated"):
+        if closing.extra.get(f"signal_{verdict}"):
+            print(f"warning: channel(s) {verdict} during the recording: {closing.extra[f'signal_{verdict}']} (WARNING events say when)")
     return exit_status(closing)
 
 

@@ -266,6 +266,76 @@ class DiskBudget:
         return None
 
 
+#: Seconds of samples per judgement of the running signal (carbody check's default length).
+SIGNAL_WINDOW_S = 10.0
+
+
+class SignalWatch:
+    """Dead or saturated channels during a recording (issue 23): ``carbody check``'s test
+    (:func:`logger.check.judge_signal`) on every :data:`SIGNAL_WINDOW_S` of each channel,
+    not judged for ``settle_s`` after the start and after each SETTLING event (IEPE bias). A
+    change of verdict is returned as (channel, verdict, text); ``ever`` keeps which channels
+    were dead or saturated at some point, for the closing record."""
+
+    def __init__(self, channels: Sequence[ChannelDescriptor], cfg: RecordingConfig, rate_hz: float):
+        by_name = {c.name: c for c in cfg.channels}
+        self.names = [c.name for c in channels]
+        self._judge = []
+        for d in channels:
+            c = by_name.get(d.name)
+            sens = c.sensitivity_mv_per_ms2 if c is not None else (d.sensitivity or 10.0)
+            rng = float(d.extra.get("range_ms2", "0") or 0) or (c.range_ms2 if c is not None else 0.0) or 5000.0 / sens
+            self._judge.append(dict(sensitivity_mv_per_ms2=sens, daq_module=d.daq_module, range_ms2=rng))
+        self.rate = float(rate_hz)
+        self.settle = int(round(cfg.daq.settle_seconds * self.rate))
+        self.window = max(1, int(round(SIGNAL_WINDOW_S * self.rate)))
+        self._skip_until = self.settle
+        self.state = {n: "ok" for n in self.names}
+        self.ever: dict[str, set[str]] = {n: set() for n in self.names}
+        self._reset()
+
+    def _reset(self) -> None:
+        k = len(self.names)
+        self._n, self._s, self._q, self._peak = 0, np.zeros(k), np.zeros(k), np.zeros(k)
+
+    def settling(self, from_index: int) -> None:
+        self._skip_until = from_index + self.settle
+        self._reset()
+
+    def feed(self, first_index: int, samples: np.ndarray) -> list[tuple[str, str, str]]:
+        if first_index + samples.shape[1] <= self._skip_until:
+            return []
+        x = np.asarray(samples[:, max(0, self._skip_until - first_index):], dtype=np.float64)
+        self._n += x.shape[1]
+        self._s += x.sum(axis=1)
+        self._q += (x * x).sum(axis=1)
+        self._peak = np.maximum(self._peak, np.abs(x).max(axis=1, initial=0.0))
+        if self._n < self.window:
+            return []
+        from .check import judge_signal
+
+        mean = self._s / self._n
+        rms = np.sqrt(np.maximum(self._q / self._n - mean * mean, 0.0))
+        out = []
+        for k, name in enumerate(self.names):
+            j = judge_signal(float(rms[k]), float(self._peak[k]), **self._judge[k])
+            if j.verdict != self.state[name]:
+                out.append((name, j.verdict, j.text))
+                self.state[name] = j.verdict
+            if j.verdict != "ok":
+                self.ever[name].add(j.verdict)
+        self._reset()
+        return out
+
+    def warning(self) -> str:
+        """For the status line: "" when every channel is fine."""
+        bad = [f"{v.upper()} {n}" for n, v in self.state.items() if v != "ok"]
+        return ", ".join(bad)
+
+    def closing_keys(self) -> dict[str, str]:
+        return {f"signal_{v}": ",".join(n for n in self.names if v in self.ever[n]) for v in ("dead", "saturated")}
+
+
 class PartWriter:
     """One MCAP part. Created exclusively (never overwrites), metadata first, then messages.
 
@@ -374,6 +444,7 @@ class Status:
     marks: int = 0
     overflows: int = 0
     live_dropped: int = 0
+    signal_warning: str = ""  # "DEAD ch, SATURATED ch" while a channel is (SignalWatch)
 
 
 class Recorder:
@@ -441,6 +512,7 @@ class Recorder:
         self._last_fsync_wall = 0.0
         self._last_status_wall = 0.0
         self._disk: DiskBudget | None = None
+        self._signal: SignalWatch | None = None  # dead / saturated channels (created with the first block)
         self._bytes_closed_parts = 0  # bytes of the parts closed by rotation
         self._durable = (0, 0)  # (next_sample_index, lost_samples) as of the last successful flush
         self._write_failed = False  # a write to the current part failed: it is not written to again
@@ -641,6 +713,8 @@ class Recorder:
         elif isinstance(item, RawLine):
             self._on_line(item)
         elif isinstance(item, SourceEvent):
+            if item.kind == "SETTLING" and self._signal is not None:
+                self._signal.settling(self._next_index)
             self._event(item)
             # An acquisition error ends the recording (the part is closed, the reason kept); a
             # GPS error does not: acceleration goes on, without speed.
@@ -693,6 +767,7 @@ class Recorder:
             self._part.write(fmt.accel_topic(ch.name), b.arrival_time_ns, b.first_sample_time_ns, data)
             self.counters.samples[ch.name] = self.counters.samples.get(ch.name, 0) + b.n_samples
         self._next_index = max(self._next_index, b.first_sample_index + b.n_samples)
+        self._watch_signal(b)
         for tap in list(self.taps):
             self._tap_call(tap, "block", b)
         if failed is not None:
@@ -864,6 +939,8 @@ class Recorder:
                 extra.update({f"clock_{k}": str(v) for k, v in report().items()})
             except Exception as exc:  # noqa: BLE001 - the closing record must be written anyway
                 log.warning("clock report: %s", exc)
+        if self._signal is not None:
+            extra.update(self._signal.closing_keys())
         return fmt.Closing(
             exit_status=status, reason=reason, failure=failure, session_id=self.session_id,
             part_index=self._part_index, parts=self._part_index + 1, first_sample_time_ns=self._first_time_ns or 0,
@@ -951,6 +1028,13 @@ class Recorder:
         chunks = self._part.chunks if self._part is not None else 0
         return int(pending + 64 * (len(self._channels) + 4) * (chunks + 1) + 65_536)
 
+    def _watch_signal(self, b: AccelBlock) -> None:
+        if self._signal is None:
+            self._signal = SignalWatch(self._channels, self.cfg, self._rate)
+        for name, verdict, text in self._signal.feed(b.first_sample_index, b.samples):
+            what = {"dead": "dead", "saturated": "saturated"}.get(verdict, "signal back")
+            self._event(SourceEvent("WARNING", b.arrival_time_ns, f"channel {name} {what}: {text}", source="signal"))
+
     def _flush_part(self) -> None:
         """Flush the current part; what was counted until now is then on disk (the closing
         summary says what is on disk, not what was queued)."""
@@ -983,6 +1067,7 @@ class Recorder:
             marks=self.counters.marks,
             overflows=self.counters.overflows,
             live_dropped=self._live_dropped(),
+            signal_warning=self._signal.warning() if self._signal is not None else "",
         )
 
     def _on_disk(self, closing: fmt.Closing) -> fmt.Closing:
