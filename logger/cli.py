@@ -347,7 +347,9 @@ def cmd_mark(session: str, text: str, kind: str = "mark") -> int:
     from .marks import post_mark
 
     if post_mark(session, text, kind):
-        print(f"{session}: MARK {kind!r} recorded: {text}")
+        from .marks import escape_text
+
+        print(f"{escape_text(session)}: MARK {escape_text(kind)!r} recorded: {escape_text(text)}")
         return 0
     print(f"{session}: the mark was posted but the recorder did not acknowledge it (has the recording ended?)", file=sys.stderr)
     return 1

@@ -268,6 +268,11 @@ def load_config(path: str | Path | None) -> tuple[RecordingConfig, bytes]:
     return cfg, raw
 
 
+#: Longest session label, route, vehicle and operator; longest notes (characters).
+MAX_LABEL = 200
+MAX_NOTES = 4000
+
+
 @dataclass(frozen=True)
 class Range:
     """The allowed values of a numeric field: ``low``..``high``, each bound closed unless open."""
@@ -371,6 +376,14 @@ def validate(cfg: RecordingConfig) -> None:
     """Checks that need no hardware; the NI source adds device checks at open time."""
     if not cfg.channels:
         raise ConfigError("channels: at least one channel is needed")
+    from .marks import check_user_text
+
+    for name, limit, allow in (("label", MAX_LABEL, ""), ("route", MAX_LABEL, ""), ("vehicle", MAX_LABEL, ""),
+                               ("operator", MAX_LABEL, ""), ("notes", MAX_NOTES, "\n\t")):
+        try:
+            check_user_text(getattr(cfg.session, name), f"session.{name}", limit, allow=allow)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     if cfg.session.anti_bending_bars not in ("fitted", "none", "unknown"):
         raise ConfigError(f"session.anti_bending_bars: must be fitted, none or unknown, got {cfg.session.anti_bending_bars!r}")
     if len(cfg.channels) > 4 and cfg.daq.module_model == "NI 9233":

@@ -8,6 +8,7 @@ import math
 from typing import Any
 
 from . import format as fmt
+from .marks import BIDI_CONTROLS, escape_text
 from .reader import Recording
 
 #: Version of the ``info --json`` shape (docs/cli.md): raised when a field changes meaning or goes.
@@ -137,11 +138,26 @@ def _chain(rec: Recording, name: str) -> dict[str, Any]:
     return out
 
 
+def _escaped(v: Any) -> Any:
+    """Every string of the summary with its control and bidirectional characters escaped: a
+    recording may hold anything (written before the checks on input, or by another writer)."""
+    if isinstance(v, str):
+        return escape_text(v)
+    if isinstance(v, dict):
+        return {escape_text(k) if isinstance(k, str) else k: _escaped(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_escaped(x) for x in v]
+    return v
+
+
 def cmd_info(args) -> int:
-    info = summarise(Recording(args.path))
+    raw = summarise(Recording(args.path))
     if args.json:
-        print(json.dumps(info, indent=2, ensure_ascii=False))
+        # JSON escapes C0 controls itself; bidirectional ones it leaves raw with ensure_ascii=False
+        text = json.dumps(raw, indent=2, ensure_ascii=False)
+        print("".join(f"\\u{ord(c):04x}" if c in BIDI_CONTROLS or c in "\u2028\u2029" else c for c in text))
         return 0
+    info = _escaped(raw)
     print(f"{info['path']}  session {info['session_id']}  {info['label']}")
     where = "; ".join(x for x in (info["route"], info["vehicle"], info["operator"]) if x)
     if where:

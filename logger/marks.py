@@ -38,9 +38,46 @@ log = logging.getLogger(__name__)
 
 INBOX = "marks.inbox"
 ACK = "marks.ack"
+#: The recorder's heartbeat: touched at every poll of the inbox. An inbox whose heartbeat is
+#: older than :data:`STALE_AFTER_S` (or missing) was left by a recorder that is gone (kill -9,
+#: power cut): ``mark`` refuses it at once instead of waiting for an acknowledgement.
+ALIVE = "marks.alive"
 POLL_INTERVAL_S = 0.5
+STALE_AFTER_S = 3.0
 ACK_TIMEOUT_S = 5.0
+#: Longest mark text and ``--kind`` (characters).
 MAX_TEXT = 500
+MAX_KIND = 40
+
+#: Bidirectional formatting characters (Unicode UAX #9: embeddings, overrides, isolates, marks):
+#: they reorder what a terminal shows after them ("Trojan Source", CVE-2021-42574).
+BIDI_CONTROLS = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def _unsafe(c: str, allow: str = "") -> bool:
+    import unicodedata
+
+    return c not in allow and (c in BIDI_CONTROLS or unicodedata.category(c) in ("Cc", "Cs") or c in "\u2028\u2029")
+
+
+def check_user_text(text: str, what: str, max_len: int, *, allow: str = "") -> str:
+    """``text`` if it has no control or bidirectional character (``allow``: e.g. a newline in
+    notes) and at most ``max_len`` characters; else ValueError with one line naming ``what``."""
+    bad = next((c for c in text if _unsafe(c, allow)), None)
+    if bad is not None:
+        raise ValueError(f"{what}: contains U+{ord(bad):04X}, a control or bidirectional character "
+                         "(not allowed: they change what a terminal shows)")
+    if len(text) > max_len:
+        raise ValueError(f"{what}: {len(text)} characters long, at most {max_len}")
+    return text
+
+
+def escape_text(text: str) -> str:
+    """For a terminal: control and bidirectional characters as ``\\xNN`` / ``\\uNNNN``
+    escapes (a recording may hold anything: files written before these checks, other writers)."""
+    if not any(_unsafe(c) for c in text):
+        return text
+    return "".join((f"\\x{ord(c):02x}" if ord(c) < 0x100 else f"\\u{ord(c):04x}") if _unsafe(c) else c for c in text)
 
 
 class MarkError(LoggerError):
@@ -56,6 +93,10 @@ def parse_mark_keys(entries: tuple[str, ...] | list[str]) -> dict[str, str]:
         key, sep, kind = entry.partition("=")
         if not sep or len(key) != 1 or not key.isprintable() or key.isspace() or not kind.strip():
             raise ConfigError(f"recorder.mark_keys[{i}]: {entry!r} must be KEY=KIND with a single printable key, e.g. \"s=station\"")
+        try:
+            check_user_text(kind, f"recorder.mark_keys[{i}]", MAX_KIND)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         if key in keys:
             raise ConfigError(f"recorder.mark_keys[{i}]: key {key!r} given twice")
         keys[key] = kind.strip()
@@ -73,14 +114,22 @@ def post_mark(session_dir: str | Path, text: str, kind: str = "mark", *, time_ns
     text, kind = text.strip(), kind.strip()
     if not text:
         raise MarkError("mark: the text is empty")
-    if not kind or any(c in kind for c in "\r\n"):
-        raise MarkError(f"mark: --kind {kind!r} must be a non-empty single line")
-    if len(text) > MAX_TEXT:
-        raise MarkError(f"mark: the text is {len(text)} characters long, at most {MAX_TEXT}")
+    if not kind:
+        raise MarkError("mark: --kind must not be empty")
+    try:
+        check_user_text(text, "mark: the text", MAX_TEXT)
+        check_user_text(kind, "mark: --kind", MAX_KIND)
+    except ValueError as exc:
+        raise MarkError(str(exc)) from None
     if not folder.is_dir():
         raise MarkError(f"{folder}: no such session folder")
     if not inbox.exists():
         raise MarkError(f"{folder}: no recording is running there (no {INBOX}); marks go to a running `carbody record`")
+    age = _heartbeat_age(folder)
+    if age is None or age > STALE_AFTER_S:
+        since = "" if age is None else f" for {age:.0f} s"
+        raise MarkError(f"{folder}: no recording is running there: the inbox is stale (no heartbeat from the recorder{since}; "
+                        "it ended without removing it, e.g. killed or a power cut)")
     mark_id = uuid.uuid4().hex
     line = json.dumps({"id": mark_id, "time_ns": int(time_ns if time_ns is not None else time.time_ns()),
                        "kind": kind, "text": text}, ensure_ascii=False) + "\n"
@@ -99,8 +148,19 @@ def post_mark(session_dir: str | Path, text: str, kind: str = "mark", *, time_ns
                 return True
         except OSError:
             pass
+        age = _heartbeat_age(folder)
+        if age is None or age > STALE_AFTER_S:  # the recorder went away meanwhile: no need to wait
+            return False
         time.sleep(0.05)
     return False
+
+
+def _heartbeat_age(folder: Path) -> float | None:
+    """Seconds since the recorder last touched its heartbeat (None: there is none)."""
+    try:
+        return max(0.0, time.time() - (folder / ALIVE).stat().st_mtime)
+    except OSError:
+        return None
 
 
 # ----------------------------------------------------------------------------- the recorder side
@@ -110,11 +170,19 @@ class MarkInbox:
     def __init__(self, session_dir: Path, clock_wall: Callable[[], float] = time.monotonic):
         self.inbox = session_dir / INBOX
         self.ack = session_dir / ACK
+        self.alive = session_dir / ALIVE
         self._offset = 0
         self._last_poll = 0.0
         self._wall = clock_wall
         self.inbox.write_bytes(b"")
         self.ack.write_bytes(b"")
+        self.alive.write_text(f"{os.getpid()}\n", encoding="utf-8")
+
+    def _beat(self) -> None:
+        try:
+            os.utime(self.alive)
+        except OSError as exc:
+            log.debug("mark heartbeat: %s", exc)
 
     def poll(self, force: bool = False) -> list[SourceEvent]:
         """New complete lines as MARK events (at most every POLL_INTERVAL_S unless ``force``)."""
@@ -122,6 +190,7 @@ class MarkInbox:
         if not force and now - self._last_poll < POLL_INTERVAL_S:
             return []
         self._last_poll = now
+        self._beat()
         try:
             size = self.inbox.stat().st_size
             if size <= self._offset:
@@ -138,8 +207,9 @@ class MarkInbox:
         for raw in data[:end].splitlines():
             try:
                 m = json.loads(raw.decode("utf-8"))
-                ev = SourceEvent("MARK", int(m["time_ns"]), str(m["text"])[:MAX_TEXT], source="mark",
-                                 tag=str(m.get("kind") or "mark"))
+                # The inbox is a file anyone may write to: escaped and cut here too.
+                ev = SourceEvent("MARK", int(m["time_ns"]), escape_text(str(m["text"]))[:MAX_TEXT], source="mark",
+                                 tag=escape_text(str(m.get("kind") or "mark"))[:MAX_KIND])
             except (ValueError, KeyError, TypeError) as exc:
                 log.warning("mark inbox: ignoring a malformed line (%s)", exc)
                 continue
@@ -159,7 +229,7 @@ class MarkInbox:
                 log.warning("mark inbox: cannot acknowledge (%s)", exc)
 
     def remove(self) -> None:
-        for p in (self.inbox, self.ack):
+        for p in (self.alive, self.inbox, self.ack):
             try:
                 p.unlink()
             except OSError:
