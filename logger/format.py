@@ -153,6 +153,10 @@ def encode_accel_block(
     return msg.SerializeToString()
 
 
+#: The colour of every /gps/fix point (foxglove.Color, 0–1): what map views draw it with.
+FIX_COLOR_RGBA = (1.0, 0.5, 0.0, 1.0)
+
+
 def location_fix(*, gps_time_ns: int, lat: float, lon: float, alt_m: float | None, hdop: float | None) -> LocationFix:
     """A foxglove.LocationFix; the covariance is a diagonal from HDOP × UERE when known.
 
@@ -161,6 +165,10 @@ def location_fix(*, gps_time_ns: int, lat: float, lon: float, alt_m: float | Non
     """
     msg = LocationFix(frame_id="wgs84", latitude=float(lat), longitude=float(lon), altitude=float(alt_m or 0.0))
     msg.timestamp.FromNanoseconds(int(gps_time_ns))
+    # Always set: Rerun's converter maps an absent color to a null GeoPoints color, which
+    # `rerun rrd verify` rejects ("Expected non-nullable data"; rerun 0.41). Opaque orange.
+    r, g, b, a = FIX_COLOR_RGBA
+    msg.color.r, msg.color.g, msg.color.b, msg.color.a = r, g, b, a
     if hdop:
         var = (float(hdop) * 5.0) ** 2
         msg.position_covariance.extend([var, 0, 0, 0, var, 0, 0, 0, 4 * var])

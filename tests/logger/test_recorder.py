@@ -14,7 +14,7 @@ import pytest
 from gps.route import SpeedProfile
 from logger import RecordingError
 from logger import format as fmt
-from logger.reader import Recording, load_channel
+from logger.reader import Recording, load_channel, read_messages
 from logger.simulate import TwoResonanceWaveform
 
 
@@ -340,3 +340,21 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_read(session60, tmp_path):
     assert 0.99 * len(x_full) < len(x) < len(x_full)
     assert rec.loss.chunks == 1 and rec.loss.samples["carbody_mid_z"] == len(x_full) - len(x)
     assert x.tobytes() == x_full[np.isin(idx_full, idx)].tobytes()  # nothing wrong before or after
+
+
+def test_a_part_converts_to_rerun_and_verifies(tmp_path, record_fast):
+    """Why (issue 23): `rerun mcap convert` of a part, then `rerun rrd verify`, failed
+    ("GeoPoints:colors … Expected non-nullable data"): LocationFix is now written with a color."""
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if not os.path.exists(rerun):
+        pytest.skip("rerun CLI not installed (rerun-sdk)")
+    record_fast(tmp_path / "s", 5.0)
+    rrd = tmp_path / "p.rrd"
+    c = subprocess.run([rerun, "mcap", "convert", str(tmp_path / "s" / "part-0000.mcap"), "-o", str(rrd)],
+                       capture_output=True, text=True, timeout=120)
+    assert c.returncode == 0, c.stderr
+    v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0 and "verified without error" in v.stdout + v.stderr, v.stdout + v.stderr
+    fix = fmt.TOPIC_MESSAGES[fmt.TOPIC_FIX]
+    (topic, msg), *_ = [(t, m) for t, m in read_messages(tmp_path / "s" / "part-0000.mcap", topics={fmt.TOPIC_FIX})]
+    assert fix.FromString(msg.data).color.a == 1.0
