@@ -25,10 +25,10 @@ from mcap.records import Attachment, Channel, Chunk, ChunkIndex, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
-FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
-
 from . import RecordingError
 from . import format as fmt
+
+FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
 
 log = logging.getLogger(__name__)
 
@@ -395,7 +395,7 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
 
     for item in read_messages(path, info, topics=topics):
         if not checked and session() is not None:
-            fmt.check_format_version(session().get("format_version", "1"), str(path))  # type: ignore[union-attr]
+            fmt.check_format_version(session().get("format_version", "1"), str(path))
             checked = True
         yield item
     s = session()

@@ -280,12 +280,12 @@ class SignalWatch:
     def __init__(self, channels: Sequence[ChannelDescriptor], cfg: RecordingConfig, rate_hz: float):
         by_name = {c.name: c for c in cfg.channels}
         self.names = [c.name for c in channels]
-        self._judge = []
+        self._judge: list[tuple[float, str, float]] = []  # sensitivity mV/(m/s²), module, ±range m/s²
         for d in channels:
             c = by_name.get(d.name)
             sens = c.sensitivity_mv_per_ms2 if c is not None else (d.sensitivity or 10.0)
             rng = float(d.extra.get("range_ms2", "0") or 0) or (c.range_ms2 if c is not None else 0.0) or 5000.0 / sens
-            self._judge.append(dict(sensitivity_mv_per_ms2=sens, daq_module=d.daq_module, range_ms2=rng))
+            self._judge.append((sens, d.daq_module, rng))
         self.rate = float(rate_hz)
         self.settle = int(round(cfg.daq.settle_seconds * self.rate))
         self.window = max(1, int(round(SIGNAL_WINDOW_S * self.rate)))
@@ -318,7 +318,8 @@ class SignalWatch:
         rms = np.sqrt(np.maximum(self._q / self._n - mean * mean, 0.0))
         out = []
         for k, name in enumerate(self.names):
-            j = judge_signal(float(rms[k]), float(self._peak[k]), **self._judge[k])
+            sens, module, rng = self._judge[k]
+            j = judge_signal(float(rms[k]), float(self._peak[k]), sensitivity_mv_per_ms2=sens, daq_module=module, range_ms2=rng)
             if j.verdict != self.state[name]:
                 out.append((name, j.verdict, j.text))
                 self.state[name] = j.verdict
