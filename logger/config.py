@@ -319,8 +319,8 @@ NUMERIC_RANGES: dict[str, Range] = {
     "gps.output_latency_s": Range(0.0, 5.0, why="s"),
     "recorder.part_minutes": Range(0.0, 1440.0, low_open=True, why="min"),
     "recorder.flush_seconds": Range(0.0, 1.0, low_open=True, why="s"),
-    "recorder.min_free_bytes": Range(0, 1e15, why="bytes"),
-    "recorder.stop_free_bytes": Range(0, 1e15, why="bytes"),
+    "recorder.min_free_bytes": Range(0, 2**63 - 1, why="bytes"),
+    "recorder.stop_free_bytes": Range(0, 2**63 - 1, why="bytes"),
     "recorder.queue_seconds": Range(0.5, 600.0, why="s"),
     # numpy's generators take seeds >= 0; the legacy ones below 2**32
     "simulation.seed": Range(0, 2**32 - 1),

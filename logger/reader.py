@@ -479,20 +479,26 @@ class Recording:
         self.notes: list[str] = []  # what this reader ignored (newer minor version), said once
         small = {fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT, fmt.TOPIC_FIX}
         unknown_kinds = 0
+        undecodable: dict[str, int] = {}
         for p in part_paths(path):
             info = PartInfo(p)
             for topic, msg in iter_part(p, info, topics=small):
-                if topic == fmt.TOPIC_VELOCITY:
-                    self.fixes.append(decode_fix(msg))
-                elif topic == fmt.TOPIC_FIX:
-                    self.positions.append(decode_position(msg))
-                else:
-                    ev = decode_event(msg)
-                    if ev is None:
-                        unknown_kinds += 1
+                try:
+                    if topic == fmt.TOPIC_VELOCITY:
+                        self.fixes.append(decode_fix(msg))
+                    elif topic == fmt.TOPIC_FIX:
+                        self.positions.append(decode_position(msg))
                     else:
-                        self.events.append(ev)
+                        ev = decode_event(msg)
+                        if ev is None:
+                            unknown_kinds += 1
+                        else:
+                            self.events.append(ev)
+                except Exception:  # noqa: BLE001 - a message that does not decode (a writer without chunk CRCs)
+                    undecodable[topic] = undecodable.get(topic, 0) + 1
             self.parts.append(info)
+        for topic, n in undecodable.items():
+            self.notes.append(f"{n} message(s) on {topic} that do not decode skipped")
         if unknown_kinds:
             self.notes.append(f"{unknown_kinds} event(s) of a kind this carbody does not know ignored "
                               f"(written by format {self.session.get('format_version', '?')})")
