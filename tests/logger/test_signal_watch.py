@@ -59,3 +59,19 @@ def test_the_one_test_judges_as_check_does():
     assert judge_signal(rms, peak, sensitivity_mv_per_ms2=10.0, range_ms2=500.0).verdict == "ok"
     assert judge_signal(0.005, 0.02, sensitivity_mv_per_ms2=10.0).verdict == "dead"  # ≤ 2 × 3 mm/s²
     assert judge_signal(0.5, 495.0, sensitivity_mv_per_ms2=10.0, range_ms2=500.0).verdict == "saturated"
+
+
+@pytest.mark.slow
+def test_the_reported_case_sim_daq_dead_channel_0_warns(tmp_path, env, carbody):
+    """Why, as reported: `record --daq sim://?dead-channel=0` ended "success" with no warning.
+    Through the real NI source and the fake server (its dead line carries the 9233's input
+    noise only); 17 s of paced acquisition: settling (5 s) plus one 10-s window."""
+    import subprocess
+
+    out = tmp_path / "s"
+    r = subprocess.run([*carbody, "record", "--daq", "sim://?dead-channel=0", "--duration", "17", "--out", str(out),
+                        "--quiet", "--no-keys"], env=env, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert r.returncode == 0, r.stderr
+    assert "warning: channel(s) dead during the recording: carbody_mid_z" in r.stdout
+    ev = [e for e in Recording(out).events if e.source == "signal"]
+    assert [e.message.split(":")[0] for e in ev] == ["channel carbody_mid_z dead"]
