@@ -315,10 +315,11 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
                 # A cut mid-record, garbage after the last complete chunk, or a damaged record
                 # that broke the stream: with a chunk index, go on at the next chunk.
                 # The record that failed began at or after ``start`` and before where the reading
-                # stopped: the last indexed chunk in between is the damaged one.
+                # stopped (a damaged length may have read far beyond it): the first indexed chunk
+                # in between is the damaged one; none: a record between chunks.
                 stop = max(f.tell(), start + 1)
                 inside = [o for o in starts if start <= o < stop]
-                ci = indexed[inside[-1]] if inside else None
+                ci = indexed[inside[0]] if inside else None
                 at = ci.chunk_start_offset if ci else start
                 nxt = next((o for o in starts if o > at), None)
                 if not indexed:

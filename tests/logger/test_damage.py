@@ -34,12 +34,13 @@ def _flip(data: bytes, pos: int, bit: int = 0x01) -> bytes:
     return bytes(b)
 
 
-def test_a_flipped_byte_anywhere_in_a_chunk_loses_at_most_that_chunk(part600, tmp_path):
+@pytest.mark.parametrize("flips,seed", [(10, 23), pytest.param(120, 2023, marks=pytest.mark.slow)])
+def test_a_flipped_byte_anywhere_in_a_chunk_loses_at_most_that_chunk(part600, tmp_path, flips, seed):
     path, full, chunks, (idx_full, x_full), nfix, nev = part600
     assert len(chunks) > 200  # 0.5-s chunks: one is well under 1 % of the part
     n_full = len(x_full)
-    rng = np.random.default_rng(23)
-    hit = rng.choice(len(chunks), 40, replace=False)
+    rng = np.random.default_rng(seed)
+    hit = rng.choice(len(chunks), flips, replace=False)
     reported = 0
     for k in hit:
         off, length = chunks[k]
@@ -49,7 +50,7 @@ def test_a_flipped_byte_anywhere_in_a_chunk_loses_at_most_that_chunk(part600, tm
         rec = Recording(p)
         idx, x = load_channel(rec, CH)
         lost = n_full - len(x)
-        assert lost <= 0.01 * n_full, (pos, lost)
+        assert lost <= 0.01 * n_full, (pos, pos - off, lost, rec.parts[0].error, [(d.offset, d.reason) for d in rec.parts[0].damage])
         # what is read is what was written, sample for sample
         keep = np.isin(idx_full, idx)
         assert x.tobytes() == x_full[keep].tobytes()
@@ -61,7 +62,7 @@ def test_a_flipped_byte_anywhere_in_a_chunk_loses_at_most_that_chunk(part600, tm
             assert rec.loss.fixes == nfix - len(rec.fixes) and rec.loss.events == nev - len(rec.events)
             assert len(rec.loss.warnings) == 1 and "damaged chunk" in rec.loss.warnings[0]
             assert abs(rec.loss.seconds - lost / 2000.0) < 1e-9
-    assert reported >= 30  # most flips break the chunk; the few others change nothing (e.g. a padding byte)
+    assert reported >= 0.7 * flips  # most flips break the chunk; the few others change nothing (e.g. an unused byte)
 
 
 def test_the_bug_report_one_bad_byte_no_longer_hides_half_the_part(part600, tmp_path):
