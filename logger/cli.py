@@ -146,6 +146,7 @@ def format_status(s, width: int) -> str:
     fields = [  # (priority: lower is dropped last, text)
         (0, f"{s.data_s:6.0f} s"),
         (0, f"lost {s.lost_samples}"),
+        (0, getattr(s, "signal_warning", "")),
         (1, speed),
         (1, f"queue {s.queue_s:.1f}/{s.queue_capacity_s:g} s"),
         (2, f"rms {rms} m/s²"),
@@ -340,9 +341,12 @@ def cmd_record(opts: RecordOptions, waveform_factory: WaveformFactory | None = N
             signal.signal(s, h)
     kind = {"disk": " [disk/OS error]", "internal": " [internal error]", "source": " [source error]"}.get(closing.failure, "")
     print(f"{where}: {closing.exit_status}{kind} ({closing.reason}); {closing.parts} part(s), "
-          f"{closing.samples_per_channel} samples per channel, {closing.lost_samples} lost, "
+          f"{closing.samples_per_channel} samples per channel on disk, {closing.lost_samples} lost, "
           f"{closing.valid_fixes}/{closing.fixes} valid fixes"
           + (f", {closing.marks} mark(s)" if closing.marks else ""))
+    for verdict in ("dead", "saturated"):
+        if closing.extra.get(f"signal_{verdict}"):
+            print(f"warning: channel(s) {verdict} during the recording: {closing.extra[f'signal_{verdict}']} (WARNING events say when)")
     return exit_status(closing)
 
 
@@ -351,7 +355,9 @@ def cmd_mark(session: str, text: str, kind: str = "mark") -> int:
     from .marks import post_mark
 
     if post_mark(session, text, kind):
-        print(f"{session}: MARK {kind!r} recorded: {text}")
+        from .marks import escape_text
+
+        print(f"{escape_text(session)}: MARK {escape_text(kind)!r} recorded: {escape_text(text)}")
         return 0
     print(f"{session}: the mark was posted but the recorder did not acknowledge it (has the recording ended?)", file=sys.stderr)
     return 1

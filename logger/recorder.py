@@ -25,6 +25,7 @@ import dataclasses
 import datetime as dt
 import json
 import logging
+import math
 import os
 import queue
 import shutil
@@ -34,7 +35,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Mapping, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -68,6 +69,13 @@ STALL_GRACE_S = 30.0
 RECOVERY_GRACE_S = 0.5
 #: How often (wall seconds) the free disk space is checked during a recording.
 DISK_CHECK_INTERVAL_S = 5.0
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
@@ -219,6 +227,118 @@ class RecordingTap(Protocol):
     def close(self) -> Mapping[str, int]: ...
 
 
+class DiskBudget:
+    """Free disk space during a recording, tracked from the bytes written (issue 23): the
+    operating system's figure is read every :data:`DISK_CHECK_INTERVAL_S` and at once whenever
+    the estimate (last figure − bytes written since) comes near ``stop_free_bytes``, so a fast
+    fill cannot run the disk full between two polls. ``low()`` says when to stop: while what the
+    part still needs to close (``reserve``: the chunk in memory, the summary) fits above
+    ``stop_free_bytes``."""
+
+    def __init__(self, path: Path, stop_free_bytes: int, usage: Callable[[Path], Any] | None = None):
+        self.path = path
+        self.stop_free_bytes = int(stop_free_bytes)
+        self._usage = usage or (lambda p: shutil.disk_usage(p))
+        self._free: int | None = None  # the last figure read
+        self._written_at = 0  # bytes written when it was read
+        self._polled = -math.inf
+        self.polls = 0
+
+    def _poll(self, written: int) -> int | None:
+        self._polled = time.monotonic()
+        try:
+            free = int(self._usage(self.path).free)
+        except OSError:
+            return None
+        self.polls += 1
+        self._free, self._written_at = free, written
+        return free
+
+    def estimate(self, written: int) -> int | None:
+        return None if self._free is None else self._free - (written - self._written_at)
+
+    def low(self, written: int, reserve: int) -> str | None:
+        est = self.estimate(written)
+        due = time.monotonic() - self._polled >= DISK_CHECK_INTERVAL_S
+        if due or est is None or est - reserve < self.stop_free_bytes:
+            est = self._poll(written)
+        if est is not None and est - reserve < self.stop_free_bytes:
+            return (f"disk almost full: {max(est, 0) / 1e6:.0f} MB free (recorder.stop_free_bytes = "
+                    f"{self.stop_free_bytes / 1e6:.0f} MB); the part is closed while it still can be")
+        return None
+
+
+#: Seconds of samples per judgement of the running signal (carbody check's default length).
+SIGNAL_WINDOW_S = 10.0
+
+
+class SignalWatch:
+    """Dead or saturated channels during a recording (issue 23): ``carbody check``'s test
+    (:func:`logger.check.judge_signal`) on every :data:`SIGNAL_WINDOW_S` of each channel,
+    not judged for ``settle_s`` after the start and after each SETTLING event (IEPE bias). A
+    change of verdict is returned as (channel, verdict, text); ``ever`` keeps which channels
+    were dead or saturated at some point, for the closing record."""
+
+    def __init__(self, channels: Sequence[ChannelDescriptor], cfg: RecordingConfig, rate_hz: float):
+        by_name = {c.name: c for c in cfg.channels}
+        self.names = [c.name for c in channels]
+        self._judge: list[tuple[float, str, float]] = []  # sensitivity mV/(m/s²), module, ±range m/s²
+        for d in channels:
+            c = by_name.get(d.name)
+            sens = c.sensitivity_mv_per_ms2 if c is not None else (d.sensitivity or 10.0)
+            rng = float(d.extra.get("range_ms2", "0") or 0) or (c.range_ms2 if c is not None else 0.0) or 5000.0 / sens
+            self._judge.append((sens, d.daq_module, rng))
+        self.rate = float(rate_hz)
+        self.settle = int(round(cfg.daq.settle_seconds * self.rate))
+        self.window = max(1, int(round(SIGNAL_WINDOW_S * self.rate)))
+        self._skip_until = self.settle
+        self.state = {n: "ok" for n in self.names}
+        self.ever: dict[str, set[str]] = {n: set() for n in self.names}
+        self._reset()
+
+    def _reset(self) -> None:
+        k = len(self.names)
+        self._n, self._s, self._q, self._peak = 0, np.zeros(k), np.zeros(k), np.zeros(k)
+
+    def settling(self, from_index: int) -> None:
+        self._skip_until = from_index + self.settle
+        self._reset()
+
+    def feed(self, first_index: int, samples: np.ndarray) -> list[tuple[str, str, str]]:
+        if first_index + samples.shape[1] <= self._skip_until:
+            return []
+        x = np.asarray(samples[:, max(0, self._skip_until - first_index):], dtype=np.float64)
+        self._n += x.shape[1]
+        self._s += x.sum(axis=1)
+        self._q += (x * x).sum(axis=1)
+        self._peak = np.maximum(self._peak, np.abs(x).max(axis=1, initial=0.0))
+        if self._n < self.window:
+            return []
+        from .check import judge_signal
+
+        mean = self._s / self._n
+        rms = np.sqrt(np.maximum(self._q / self._n - mean * mean, 0.0))
+        out = []
+        for k, name in enumerate(self.names):
+            sens, module, rng = self._judge[k]
+            j = judge_signal(float(rms[k]), float(self._peak[k]), sensitivity_mv_per_ms2=sens, daq_module=module, range_ms2=rng)
+            if j.verdict != self.state[name]:
+                out.append((name, j.verdict, j.text))
+                self.state[name] = j.verdict
+            if j.verdict != "ok":
+                self.ever[name].add(j.verdict)
+        self._reset()
+        return out
+
+    def warning(self) -> str:
+        """For the status line: "" when every channel is fine."""
+        bad = [f"{v.upper()} {n}" for n, v in self.state.items() if v != "ok"]
+        return ", ".join(bad)
+
+    def closing_keys(self) -> dict[str, str]:
+        return {f"signal_{v}": ",".join(n for n in self.names if v in self.ever[n]) for v in ("dead", "saturated")}
+
+
 class PartWriter:
     """One MCAP part. Created exclusively (never overwrites), metadata first, then messages.
 
@@ -244,11 +364,12 @@ class PartWriter:
             self._channel_ids[topic] = cid
             self._sequence[cid] = 0
         for name, data in header.items():
-            self._writer.add_metadata(name, dict(data))
+            self._writer.add_metadata(name, fmt.seal_metadata(name, data))
         if config_bytes:
             now = time.time_ns()
             self._writer.add_attachment(now, now, fmt.ATTACHMENT_CONFIG, "application/toml", config_bytes)
         self.bytes_written = 0
+        self.chunks = 0
         self.sync()
 
     def write(self, topic: str, log_time_ns: int, publish_time_ns: int, data: bytes) -> None:
@@ -261,6 +382,15 @@ class PartWriter:
     def flush(self) -> None:
         """Finalise the chunk in progress and hand it to the OS (survives kill -9)."""
         self._writer.flush()
+        self.chunks += 1
+
+    @property
+    def file_bytes(self) -> int:
+        """Bytes handed to the file so far (its position)."""
+        try:
+            return self._file.tell()
+        except (OSError, ValueError):
+            return 0
 
     def sync(self) -> None:
         """flush() and fsync (survives a power cut)."""
@@ -269,7 +399,7 @@ class PartWriter:
 
     def close(self, closing: Mapping[str, str]) -> None:
         try:
-            self._writer.add_metadata(fmt.META_CLOSING, dict(closing))
+            self._writer.add_metadata(fmt.META_CLOSING, fmt.seal_metadata(fmt.META_CLOSING, closing))
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -317,6 +447,7 @@ class Status:
     marks: int = 0
     overflows: int = 0
     live_dropped: int = 0
+    signal_warning: str = ""  # "DEAD ch, SATURATED ch" while a channel is (SignalWatch)
 
 
 class Recorder:
@@ -375,13 +506,19 @@ class Recorder:
         self._speed: tuple[float, int] | None = None  # (m/s, host receive time ns) of last valid fix
         self._fix_state = "none"  # none | valid | lost
         self._last_fix_ns: int | None = None
+        self._gps_lost_ns: int | None = None  # when the fix was declared lost (None: not lost)
+        self._gps_event_ns = 0  # time of the last GPS_LOST / GPS_REGAINED written
         self._assembler = FixAssembler()
         self._epoch_first: dict[float, int] = {}  # UTC time of day -> first receive time (ns)
         self._last_flush_index = 0
         self._last_flush_wall = 0.0
         self._last_fsync_wall = 0.0
         self._last_status_wall = 0.0
-        self._last_disk_check = 0.0
+        self._disk: DiskBudget | None = None
+        self._signal: SignalWatch | None = None  # dead / saturated channels (created with the first block)
+        self._bytes_closed_parts = 0  # bytes of the parts closed by rotation
+        self._durable = (0, 0)  # (next_sample_index, lost_samples) as of the last successful flush
+        self._write_failed = False  # a write to the current part failed: it is not written to again
         self._rms_window: collections.deque[tuple[int, float]] = collections.deque()  # (samples, sum of squares), ≈ last 1 s
         self._now_ns = 0
         self._wall_start = 0.0
@@ -496,6 +633,10 @@ class Recorder:
         except OSError as exc:
             status, failure = "fail", "disk"
             reason = str(exc) if isinstance(exc, PartError) else f"disk/OS error: write failed: {exc.strerror or exc}"
+            # A write failed: the part's file may end in a partial chunk. Nothing more is
+            # written to it (a closing after that would claim what is not there); it is left
+            # for recovery with what the last successful flush put on disk.
+            self._write_failed = not isinstance(exc, PartError)
             log.error("recording failed: %s", reason)
         except Exception as exc:  # never crash in the field: end the part cleanly, say why
             status, failure = "fail", "internal"
@@ -503,7 +644,7 @@ class Recorder:
             log.error("recording failed: %r", exc, exc_info=log.isEnabledFor(logging.DEBUG))  # traceback with --debug only
         finally:
             self._stop_sources(started)
-            if self._part is not None:
+            if self._part is not None and not self._write_failed:
                 self._drain()
         return self._finish(status, reason, failure)
 
@@ -578,6 +719,8 @@ class Recorder:
         elif isinstance(item, RawLine):
             self._on_line(item)
         elif isinstance(item, SourceEvent):
+            if item.kind == "SETTLING" and self._signal is not None:
+                self._signal.settling(self._next_index)
             self._event(item)
             # An acquisition error ends the recording (the part is closed, the reason kept); a
             # GPS error does not: acceleration goes on, without speed.
@@ -630,6 +773,7 @@ class Recorder:
             self._part.write(fmt.accel_topic(ch.name), b.arrival_time_ns, b.first_sample_time_ns, data)
             self.counters.samples[ch.name] = self.counters.samples.get(ch.name, 0) + b.n_samples
         self._next_index = max(self._next_index, b.first_sample_index + b.n_samples)
+        self._watch_signal(b)
         for tap in list(self.taps):
             self._tap_call(tap, "block", b)
         if failed is not None:
@@ -699,21 +843,33 @@ class Recorder:
                 self._tap_call(tap, "fix", tf)
         if fix.valid:
             self.counters.valid_fixes += 1
+        if self._gps_lost_ns is not None and t < self._gps_lost_ns:
+            # Received before the loss was declared (an epoch completed late): recorded above,
+            # but it neither regains the fix nor feeds the live speed tag.
+            return
+        if fix.valid:
             self._last_fix_ns = t
             if speed_known:
                 self._speed = (float(fix.speed_mps), t)
             if self._fix_state == "lost":
-                self._event(SourceEvent("GPS_REGAINED", t, f"fix regained ({fix.satellites or 0} satellites)", source="gps"))
+                self._gps_event("GPS_REGAINED", t, f"fix regained ({fix.satellites or 0} satellites)")
             self._fix_state = "valid"
         elif self._fix_state == "valid":
             self._fix_state = "lost"
-            self._event(SourceEvent("GPS_LOST", t, "receiver reports no fix", source="gps"))
+            self._gps_event("GPS_LOST", t, "receiver reports no fix")
+
+    def _gps_event(self, kind: str, t: int, message: str) -> None:
+        """A GPS state event, its time never before the previous one's (events in time order)."""
+        t = max(t, self._gps_lost_ns or 0, self._gps_event_ns)
+        self._gps_event_ns = t
+        self._gps_lost_ns = t if kind == "GPS_LOST" else None
+        self._event(SourceEvent(kind, t, message, source="gps"))
 
     def _check_gps_timeout(self, now_ns: int) -> None:
         if self._fix_state == "valid" and self._last_fix_ns is not None:
             if (now_ns - self._last_fix_ns) / 1e9 > self.cfg.gps.max_speed_age_s:
                 self._fix_state = "lost"
-                self._event(SourceEvent("GPS_LOST", now_ns, f"no valid fix for more than {self.cfg.gps.max_speed_age_s:g} s", source="gps"))
+                self._gps_event("GPS_LOST", now_ns, f"no valid fix for more than {self.cfg.gps.max_speed_age_s:g} s")
 
     def _event(self, ev: SourceEvent) -> None:
         self.counters.events += 1
@@ -789,6 +945,8 @@ class Recorder:
                 extra.update({f"clock_{k}": str(v) for k, v in report().items()})
             except Exception as exc:  # noqa: BLE001 - the closing record must be written anyway
                 log.warning("clock report: %s", exc)
+        if self._signal is not None:
+            extra.update(self._signal.closing_keys())
         return fmt.Closing(
             exit_status=status, reason=reason, failure=failure, session_id=self.session_id,
             part_index=self._part_index, parts=self._part_index + 1, first_sample_time_ns=self._first_time_ns or 0,
@@ -823,9 +981,11 @@ class Recorder:
         self._event(SourceEvent("ROTATION", t_ns, f"continues in part {index:04d}", source="recorder"))
         try:
             old.close(self._closing("continued", "rotation").to_metadata())
+            self._durable = (self._next_index, self.counters.lost_samples)
         except OSError as exc:
             old.abandon()  # readable by recovery; the session goes on in the new part
             log.error("could not close %s: %s", old.path, exc.strerror or exc)
+        self._bytes_closed_parts += _size(old.path)
         self._part, self._part_index = new, index
         self._event(SourceEvent("ROTATION", t_ns, f"continued from part {index - 1:04d}", source="recorder"))
 
@@ -836,7 +996,7 @@ class Recorder:
         for ev in events:
             self._event(ev)
         if events:
-            self._part.flush()  # a mark is on disk before `carbody mark` says so
+            self._flush_part()  # a mark is on disk before `carbody mark` says so
             self._inbox.acknowledge()
 
     def _housekeeping(self) -> None:
@@ -845,7 +1005,7 @@ class Recorder:
         flush_s = self.cfg.recorder.flush_seconds
         data_due = (self._next_index - self._last_flush_index) >= flush_s * self._rate
         if data_due or wall - self._last_flush_wall >= flush_s:
-            self._part.flush()
+            self._flush_part()
             self._last_flush_index = self._next_index
             self._last_flush_wall = wall
             if wall - self._last_fsync_wall >= self.fsync_interval_s:
@@ -856,19 +1016,36 @@ class Recorder:
             self.status(self._status(wall))
 
     def _disk_low(self) -> str | None:
-        """Checked every few seconds: a nearly full disk ends the recording while the part can
-        still be closed properly."""
-        wall = time.monotonic()
-        if wall - self._last_disk_check < DISK_CHECK_INTERVAL_S:
-            return None
-        self._last_disk_check = wall
-        try:
-            free = shutil.disk_usage(self.session_dir).free
-        except OSError:
-            return None
-        if free < self.cfg.recorder.stop_free_bytes:
-            return f"disk almost full: {free / 1e6:.0f} MB free (recorder.stop_free_bytes = {self.cfg.recorder.stop_free_bytes / 1e6:.0f} MB)"
-        return None
+        """After every item: a nearly full disk ends the recording while the part can still be
+        closed properly (:class:`DiskBudget`: tracked from the bytes written)."""
+        if self._disk is None:
+            self._disk = DiskBudget(self.session_dir, self.cfg.recorder.stop_free_bytes)
+        return self._disk.low(self._bytes_written(), self._close_reserve())
+
+    def _bytes_written(self) -> int:
+        return self._bytes_closed_parts + (self._part.file_bytes if self._part is not None else 0)
+
+    def _close_reserve(self) -> int:
+        """Bytes the current part may still need to close: the data not yet written (the chunk
+        in memory, at most about two flush intervals, and the queue) and its summary (chunk and
+        message indexes, ~64 bytes per channel and chunk) and closing record."""
+        per_s = self._rate * max(len(self._channels), 1) * 4
+        pending = per_s * (2 * self.cfg.recorder.flush_seconds + self.queue.depth_s)
+        chunks = self._part.chunks if self._part is not None else 0
+        return int(pending + 64 * (len(self._channels) + 4) * (chunks + 1) + 65_536)
+
+    def _watch_signal(self, b: AccelBlock) -> None:
+        if self._signal is None:
+            self._signal = SignalWatch(self._channels, self.cfg, self._rate)
+        for name, verdict, text in self._signal.feed(b.first_sample_index, b.samples):
+            what = {"dead": "dead", "saturated": "saturated"}.get(verdict, "signal back")
+            self._event(SourceEvent("WARNING", b.arrival_time_ns, f"channel {name} {what}: {text}", source="signal"))
+
+    def _flush_part(self) -> None:
+        """Flush the current part; what was counted until now is then on disk (the closing
+        summary says what is on disk, not what was queued)."""
+        self._part.flush()
+        self._durable = (self._next_index, self.counters.lost_samples)
 
     def _rms_1s(self) -> float | None:
         n = sum(k for k, _ in self._rms_window)
@@ -896,12 +1073,29 @@ class Recorder:
             marks=self.counters.marks,
             overflows=self.counters.overflows,
             live_dropped=self._live_dropped(),
+            signal_warning=self._signal.warning() if self._signal is not None else "",
         )
+
+    def _on_disk(self, closing: fmt.Closing) -> fmt.Closing:
+        """The closing figures of a part that could not be closed: what its last successful
+        flush put on disk (what a reader recovers), not what was counted or queued after it."""
+        index, lost = self._durable
+        if (index, lost) == (closing.next_sample_index, closing.lost_samples):
+            return closing
+        log.warning("%d samples per channel counted after the last successful write are not on disk",
+                    closing.next_sample_index - index)
+        return dataclasses.replace(closing, samples_per_channel=index - lost, next_sample_index=index, lost_samples=lost,
+                                   extra={**closing.extra, "samples_not_written": str(closing.next_sample_index - index)})
 
     def _live_dropped(self) -> int:
         return self._tap_counts["dropped"] + sum(int(getattr(t, "dropped", 0) or 0) for t in self.taps)
 
     def _finish(self, status: str, reason: str, failure: str = "") -> fmt.Closing:
+        if self._part is not None and self._write_failed:
+            self._close_taps()
+            self._part.abandon()
+            self._part = None
+            return self._on_disk(self._closing(status, reason, failure))
         if self._part is not None:
             try:
                 for fix in self._assembler.flush():
@@ -923,8 +1117,8 @@ class Recorder:
                 # Disk full while closing: the part stays readable by recovery.
                 log.error("could not close %s: %s", self._part.path, exc)
                 self._part.abandon()
-                closing = dataclasses.replace(closing, exit_status="fail", failure=closing.failure or "disk",
-                                              reason=f"{reason}; closing failed: {exc.strerror or exc}")
+                closing = self._on_disk(dataclasses.replace(closing, exit_status="fail", failure=closing.failure or "disk",
+                                                            reason=f"{reason}; closing failed: {exc.strerror or exc}"))
             except Exception as exc:  # noqa: BLE001 - the file is closed whatever happens
                 log.error("could not close %s: %r", self._part.path, exc, exc_info=log.isEnabledFor(logging.DEBUG))
                 self._part.abandon()

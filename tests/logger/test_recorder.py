@@ -14,7 +14,7 @@ import pytest
 from gps.route import SpeedProfile
 from logger import RecordingError
 from logger import format as fmt
-from logger.reader import Recording, load_channel
+from logger.reader import Recording, load_channel, read_messages
 from logger.simulate import TwoResonanceWaveform
 
 
@@ -114,6 +114,24 @@ def test_part_cut_at_any_offset_recovers_a_prefix(session60, tmp_path):
     out, _, _ = session60
     full = (out / "part-0000.mcap").read_bytes()
     _, x_full = load_channel(Recording(out), "carbody_mid_z")
+    # Independently of the reader (mcap's own parser): the samples in the chunks that end
+    # before each offset. A cut part must give every one of them (issue 21: no complete chunk
+    # before the cut may be dropped).
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    with open(out / "part-0000.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+        cid = next(c.id for c in summary.channels.values() if c.topic == "/accel/carbody_mid_z")
+        ends = []
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(ci.chunk_start_offset)
+            chunk = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
+            n = sum(fmt.AccelBlock.FromString(r.data).sample_count for r in breakup_chunk(chunk)
+                    if getattr(r, "channel_id", None) == cid and hasattr(r, "data"))
+            ends.append((ci.chunk_start_offset + ci.chunk_length, n))
+
+    def complete_before(off):
+        return sum(n for end, n in ends if end <= off)
     rng = np.random.default_rng(0)
     offsets = sorted(set(rng.integers(8, len(full), 40).tolist()) | {9, 100, len(full) - 1, len(full) - 30})
     last = -1
@@ -130,6 +148,7 @@ def test_part_cut_at_any_offset_recovers_a_prefix(session60, tmp_path):
         idx, x = load_channel(rec, "carbody_mid_z")
         assert x.tobytes() == x_full[: len(x)].tobytes()
         assert np.array_equal(idx, np.arange(len(x)))
+        assert len(x) == complete_before(off), off  # every complete chunk before the cut, none after
         assert len(x) >= last
         last = len(x)
     assert last > 0.95 * len(x_full)
@@ -186,6 +205,48 @@ def test_full_disk_ends_the_recording_cleanly(tmp_path, env, carbody):
     info = json.loads(subprocess.run([*carbody, "info", str(out), "--json"], env=env, capture_output=True, text=True, check=True).stdout)
     assert info["recovered"] is True
     assert info["duration_s"] > 10  # ~400 kB of the part were written before the error
+    # Why (issue 23): the summary said 67 600 samples where 61 200 were on disk. It says what is.
+    said = int(r.stdout.split(" samples per channel on disk")[0].rsplit(" ", 1)[1])
+    assert said == info["channels"][0]["samples"], (said, info["channels"][0]["samples"])
+
+
+def _tmpfs(path, size):
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root on Linux)")
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="a small real filesystem: tmpfs")
+def test_a_fast_fill_of_a_small_disk_closes_the_part_before_it_is_full(tmp_path, env, carbody):
+    """Why (issue 23): free space was read every 5 s, so a fast fill ran the disk full between
+    two readings and left the part unclosed. Tracked from the bytes written, the recording stops
+    below recorder.stop_free_bytes with the part properly closed, on a real 3 MB filesystem
+    that the fast simulation fills in about a second."""
+    disk = tmp_path / "disk"
+    _tmpfs(disk, "3m")
+    try:
+        cfg = tmp_path / "c.toml"
+        cfg.write_text("[recorder]\nmin_free_bytes = 0\nstop_free_bytes = 500000\n")
+        out = disk / "s"
+        r = subprocess.run([*carbody, "record", "--simulate", "--fast", "--out", str(out), "--config", str(cfg), "--quiet"],
+                           env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 1, r.stderr
+        assert "disk almost full" in r.stdout and "write failed" not in r.stdout, r.stdout
+        rec = Recording(out)
+        assert not rec.recovered and [p.closing["failure"] for p in rec.parts][-1] == "disk"
+        said = int(r.stdout.split(" samples per channel on disk")[0].rsplit(" ", 1)[1])
+        _, x = load_channel(rec, "carbody_mid_z")
+        assert said == len(x) and len(x) > 60 * 2000  # most of the 3 MB used
+        assert _shutil_free(disk) >= 400_000
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def _shutil_free(path):
+    import shutil
+
+    return shutil.disk_usage(path).free
 
 
 def test_status_line_figures(tmp_path, record_fast):
@@ -264,15 +325,36 @@ def test_an_internal_error_closes_the_part_and_prints_no_traceback(tmp_path, sim
     assert not any(r.exc_info for r in errors)
 
 
-def test_a_damaged_chunk_ends_the_read_there_and_keeps_what_came_before(session60, tmp_path):
+def test_a_damaged_chunk_is_skipped_and_the_rest_read(session60, tmp_path):
+    """Issue 23: one flipped byte used to end the read at its chunk (half the part gone, said
+    nowhere). The chunk is skipped, the rest read, the loss counted."""
     out, _, _ = session60
     data = bytearray((out / "part-0000.mcap").read_bytes())
-    _, x_full = load_channel(Recording(out), "carbody_mid_z")
+    idx_full, x_full = load_channel(Recording(out), "carbody_mid_z")
     data[len(data) // 2] ^= 0xFF  # one flipped bit pattern in the middle of the data section
     p = tmp_path / "damaged.mcap"
     p.write_bytes(bytes(data))
     rec = Recording(p)
-    assert rec.recovered and rec.parts[0].error
+    assert not rec.recovered and rec.closing["exit_status"] == "success"
     idx, x = load_channel(rec, "carbody_mid_z")
-    assert 0.3 * len(x_full) < len(x) < 0.7 * len(x_full)
-    assert x.tobytes() == x_full[: len(x)].tobytes()  # nothing after the damage, nothing wrong before it
+    assert 0.99 * len(x_full) < len(x) < len(x_full)
+    assert rec.loss.chunks == 1 and rec.loss.samples["carbody_mid_z"] == len(x_full) - len(x)
+    assert x.tobytes() == x_full[np.isin(idx_full, idx)].tobytes()  # nothing wrong before or after
+
+
+def test_a_part_converts_to_rerun_and_verifies(tmp_path, record_fast):
+    """Why (issue 23): `rerun mcap convert` of a part, then `rerun rrd verify`, failed
+    ("GeoPoints:colors … Expected non-nullable data"): LocationFix is now written with a color."""
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if not os.path.exists(rerun):
+        pytest.skip("rerun CLI not installed (rerun-sdk)")
+    record_fast(tmp_path / "s", 5.0)
+    rrd = tmp_path / "p.rrd"
+    c = subprocess.run([rerun, "mcap", "convert", str(tmp_path / "s" / "part-0000.mcap"), "-o", str(rrd)],
+                       capture_output=True, text=True, timeout=120)
+    assert c.returncode == 0, c.stderr
+    v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0 and "verified without error" in v.stdout + v.stderr, v.stdout + v.stderr
+    fix = fmt.TOPIC_MESSAGES[fmt.TOPIC_FIX]
+    (topic, msg), *_ = [(t, m) for t, m in read_messages(tmp_path / "s" / "part-0000.mcap", topics={fmt.TOPIC_FIX})]
+    assert fix.FromString(msg.data).color.a == 1.0
