@@ -436,7 +436,7 @@ def _pick_channel(recording: Recording, cfg: AnalysisConfig, notes: list[str]) -
 def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
             progress: Callable[[int, int], None] | None = None) -> Analysis:
     """Analyse one recording. ``progress(done_blocks, total_blocks)`` is called now and then."""
-    notes: list[str] = []
+    notes: list[str] = list(recording.loss.warnings)  # damage skipped by the reader, said first
     channel = _pick_channel(recording, cfg, notes)
     latency = cfg.gps_latency_s
     if latency is None:
@@ -1022,6 +1022,10 @@ def data_quality(recording: Recording, channel: str, sequences: list[Sequence], 
         "overflows": sum(e.kind == "OVERFLOW" for e in recording.events),
         "recovered_parts": sum(p.recovered for p in recording.parts),
         "parts": len(recording.parts),
+        # What damage made the reader skip (chunks, seconds, samples, metadata failing its
+        # check): a damaged session is analysed on what is left and says so (docs/recording-format.md).
+        "damaged": recording.loss.damaged,
+        "loss": recording.loss.to_json(),
     }
 
 

@@ -254,8 +254,10 @@ def recording_damage(rec) -> dict:
     exit_status = (closing or {}).get("exit_status") or "unknown (not closed)"
     if closing is not None and exit_status == "continued":
         reasons.append(f"the recording continued after {rec.parts[-1].path.name}, whose next part is not here")
+    loss = rec.loss  # chunks skipped past damage, metadata failing its check (logger.reader.Loss)
+    reasons.extend(loss.warnings)
     return {"damaged": bool(reasons), "reasons": reasons, "cut_parts": cut, "missing_parts": missing,
-            "exit_status": exit_status, "failure": (closing or {}).get("failure", "")}
+            "exit_status": exit_status, "failure": (closing or {}).get("failure", ""), "loss": loss.to_json()}
 
 
 def _worker_name() -> str:

@@ -25,6 +25,14 @@ from processing.analysis.session import Analysis, session_modes, speed_bins
 log = logging.getLogger(__name__)
 
 
+def _damage_cell(loss: dict) -> str:
+    """The data-quality table's "damage skipped" cell: what the reader skipped past damage
+    (logger.reader.Loss), bold so that a damaged session cannot be published unnoticed."""
+    if not loss.get("damaged"):
+        return "none" if loss.get("integrity") != "unchecked" else "none (metadata unchecked: written before format 1.2)"
+    return "<b>" + html.escape("; ".join(loss.get("warnings") or ["damaged"])) + "</b>"
+
+
 def model_overlay(params: str, freqs: np.ndarray, bin_speeds_kmh, band_hz, speed_range_kmh, bars: str = "unknown") -> dict:
     """The vehicle model's predictions for the overlays: PSD at every bin's speed (low and high
     ORE B176 track), r.m.s. against speed over ``band_hz``, eigenfrequencies, PSD maxima."""
@@ -209,7 +217,7 @@ def write_report(analyses: list[Analysis], out_dir: str | Path, *, model_params:
                       html.escape(", ".join(f"{k} {v}" for k, v in q.get("flag_counts", {}).items() if v) or "none"),
                       _fmt(100 * q.get("gps_speed_coverage", 0), ".1f") + " %", q.get("gps_fixes_with_speed"),
                       _fmt(q.get("gps_longest_fix_gap_s"), ".1f"), q.get("gaps"), q.get("lost_samples"), q.get("overflows"),
-                      f"{q.get('recovered_parts')} of {q.get('parts')}"])
+                      f"{q.get('recovered_parts')} of {q.get('parts')}", _damage_cell(q.get("loss") or {})])
         c = a.chain
         if c is not None:
             crows.append([name, html.escape(a.channel), _fmt(c.sensor_model or "not recorded"), _fmt(c.coupling or "not recorded"),
@@ -263,7 +271,7 @@ maximum of enough prominence says "not identified" with the reason instead of a 
 {bars_change_html(analyses, model_params, cfg.rms_band_hz)}
 <h2>Data quality</h2>
 {_table(["session", "minutes", "sequences", "flagged", "flags", "GPS speed coverage", "fixes with speed", "longest fix gap s",
-         "gaps", "lost samples", "overflows", "recovered parts"], qrows)}
+         "gaps", "lost samples", "overflows", "recovered parts", "damage skipped"], qrows)}
 <h2>Measurement chain</h2>
 {_table(["session", "channel", "sensor", "coupling", "AC corner Hz (source)", "sensor corner Hz (source)", "correction", "note"], crows)}
 <h2>Traceability</h2>
