@@ -362,8 +362,8 @@ def describe_devices(address: str = "") -> list[dict[str, str]]:
     """
     try:
         import nidaqmx  # noqa: F401, PLC0415
-    except ImportError as exc:  # pragma: no cover - nidaqmx is a dependency
-        raise DaqUnavailable(f"nidaqmx is not installed ({exc})") from None
+    except ImportError:  # pragma: no cover - nidaqmx is a dependency of carbody[ni]
+        raise DaqUnavailable("nidaqmx is not installed (optional part 'ni' of carbody): pip install 'carbody[ni]'") from None
     errors = _daq_error_types()
     conn = _Connection(address)
     try:
@@ -538,8 +538,8 @@ class NidaqSource:
         rate = self.cfg.daq.sample_rate_hz
         try:
             import nidaqmx  # noqa: F401, PLC0415
-        except ImportError as exc:  # pragma: no cover
-            raise ConfigError(f"daq: nidaqmx is not installed ({exc})") from None
+        except ImportError:  # pragma: no cover
+            raise ConfigError("daq: nidaqmx is not installed (optional part 'ni' of carbody): pip install 'carbody[ni]'") from None
         quiet_driver_tracebacks()
         errors = _daq_error_types()
         self._conn = _Connection(self.address)

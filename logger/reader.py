@@ -403,8 +403,13 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
     if not checked and s is not None:
         fmt.check_format_version(s.get("format_version", "1"), str(path))
     if s is None:
-        raise RecordingError(f"{path}: not a carbody recording (no {fmt.META_SESSION} metadata)"
-                             + (f"; reading stopped: {info.error}" if info.error else ""))
+        # The parser's own words ("unpack requires a buffer of 4 bytes") say nothing to a user:
+        # what the file is, is said here; the parser's reason goes to the debug log.
+        if info.error:
+            log.debug("%s: reading stopped: %s", path, info.error)
+        size = Path(path).stat().st_size
+        raise RecordingError(f"{path}: not a carbody recording, or cut short before its session record "
+                             f"({size} bytes, no {fmt.META_SESSION} metadata)")
 
 
 def decode_block(topic: str, msg: Message) -> BlockRecord:

@@ -518,3 +518,24 @@ def test_lab_compare_knows_which_session_has_the_bars(capsys, lab_pair):
     assert rc == 0 and "both sessions are recorded without the anti-bending bars" in err
     rc, out, err = run(capsys, "lab", "analyse", str(a), "--json")
     assert rc == 0 and json.loads(out)["schema_version"] == 1
+
+
+@pytest.mark.parametrize("keep", [9, 17, 30, 60, 200])
+def test_a_very_short_cut_part_names_no_parser_internals(capsys, tmp_path, good_part, keep):
+    # A part cut within its first records: one line saying what the file is, not the parser's
+    # words ("unpack requires a buffer of 4 bytes", "RecordLengthLimitExceeded", "EndOfFile").
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(good_part.read_bytes()[:keep])
+    rc, out, err = run(capsys, "info", str(p))
+    assert_one_line_error(rc, err, "cut short before its session record")
+    for internal in ("unpack", "RecordLengthLimitExceeded", "EndOfFile", "struct"):
+        assert internal not in err
+
+
+def test_the_ni_chain_names_its_extra_when_nidaqmx_is_missing(capsys, monkeypatch):
+    # The core install has no nidaqmx: `devices` (and `record --daq local`) say which extra brings it.
+    import sys
+
+    monkeypatch.setitem(sys.modules, "nidaqmx", None)  # `import nidaqmx` raises ImportError
+    rc, out, err = run(capsys, "devices")
+    assert rc == 2 and "pip install 'carbody[ni]'" in err and "Traceback" not in err
