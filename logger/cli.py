@@ -147,6 +147,7 @@ def format_status(s, width: int) -> str:
         (0, f"{s.data_s:6.0f} s"),
         (0, f"lost {s.lost_samples}"),
         (0, getattr(s, "signal_warning", "")),
+        (0, getattr(s, "device_warning", "")),
         (1, speed),
         (1, f"queue {s.queue_s:.1f}/{s.queue_capacity_s:g} s"),
         (2, f"rms {rms} m/s²"),

@@ -428,6 +428,15 @@ class Counters:
     marks: int = 0
 
 
+def device_warning(shown: str, ev: SourceEvent) -> str:
+    """The status line's device field after ``ev``: an acceleration source's WARNING (e.g. "cDAQ1Mod1
+    is reserved" while a recovery waits for another task, NI-DAQmx -50103) stays until the
+    device is back (DEVICE_REGAINED); the signal and GPS warnings have fields of their own."""
+    if ev.kind == "WARNING" and ev.source not in ("signal", "gps"):
+        return "DEVICE: " + ev.message.split(" (")[0].split(":")[0][:48]
+    return "" if ev.kind == "DEVICE_REGAINED" else shown
+
+
 @dataclass(frozen=True)
 class Status:
     """What the live status line shows (see logger.cli)."""
@@ -448,6 +457,7 @@ class Status:
     overflows: int = 0
     live_dropped: int = 0
     signal_warning: str = ""  # "DEAD ch, SATURATED ch" while a channel is (SignalWatch)
+    device_warning: str = ""  # "DEVICE: cDAQ1Mod1 is reserved" until the source is back
 
 
 class Recorder:
@@ -516,6 +526,9 @@ class Recorder:
         self._last_status_wall = 0.0
         self._disk: DiskBudget | None = None
         self._signal: SignalWatch | None = None  # dead / saturated channels (created with the first block)
+        # The acceleration source's last WARNING while it is not back (e.g. the module reserved by
+        # another task during a recovery, -50103): shown on the status line until DEVICE_REGAINED.
+        self._device_warning = ""
         self._bytes_closed_parts = 0  # bytes of the parts closed by rotation
         self._durable = (0, 0)  # (next_sample_index, lost_samples) as of the last successful flush
         self._write_failed = False  # a write to the current part failed: it is not written to again
@@ -885,6 +898,7 @@ class Recorder:
                 self._next_index += ev.lost_samples
         elif ev.kind == "MARK":
             self.counters.marks += 1
+        self._device_warning = device_warning(self._device_warning, ev)
         doc = fmt.Event.from_source(ev)
         if ev.kind in ("GAP", "OVERFLOW", "DEVICE_LOST", "ERROR", "GPS_MISSING", "WARNING"):
             log.warning("%s", ev.message if ev.kind == "WARNING" else f"{ev.kind}: {ev.message}")
@@ -1074,6 +1088,7 @@ class Recorder:
             overflows=self.counters.overflows,
             live_dropped=self._live_dropped(),
             signal_warning=self._signal.warning() if self._signal is not None else "",
+            device_warning=self._device_warning,
         )
 
     def _on_disk(self, closing: fmt.Closing) -> fmt.Closing:

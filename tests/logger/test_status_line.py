@@ -44,3 +44,22 @@ def test_a_duration_that_is_not_a_positive_number_is_bad_input(tmp_path, env, ca
                        env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--duration must be > 0" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "s").exists()
+
+
+def test_a_device_warning_stays_on_the_line_until_the_device_is_back():
+    # −50103 during a recovery (another task or the MAX test panel holds the module) is a
+    # WARNING event of the NI source: the status line says so, even narrow, until DEVICE_REGAINED.
+    from gps.events import SourceEvent
+    from logger.recorder import device_warning
+
+    text = ("cDAQ1Mod1 is reserved (NI-DAQmx error -50103): another task or the MAX test panel holds cDAQ1Mod1; "
+            "close it (NI MAX: stop the test panel) and the recording resumes")
+    shown = device_warning("", SourceEvent("DEVICE_LOST", 1, "device lost", source="nidaq"))
+    assert shown == ""
+    shown = device_warning(shown, SourceEvent("WARNING", 2, text, source="nidaq"))
+    assert shown == "DEVICE: cDAQ1Mod1 is reserved"
+    assert device_warning(shown, SourceEvent("WARNING", 3, "channel 0 dead", source="signal")) == shown  # its own field
+    assert device_warning(shown, SourceEvent("GAP", 4, "gap", source="nidaq")) == shown
+    line = format_status(_status(device_warning=shown), 60)  # narrow: speed, queue, r.m.s. ... dropped first
+    assert "DEVICE: cDAQ1Mod1 is reserved" in line and "km/h" not in line and len(line) <= 60
+    assert device_warning(shown, SourceEvent("DEVICE_REGAINED", 5, "back", source="nidaq")) == ""
