@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import sys
 import tempfile
@@ -241,3 +242,17 @@ class OutputFolder:
         with atomic_write(self.path / MANIFEST, "w", encoding="utf-8") as f:
             json.dump(manifest, f, indent=1)
         return [self.path / k for k in written]
+
+
+def json_finite(o):
+    """A document with NaN and infinities as null (and NumPy scalars as Python numbers): what
+    every ``--json`` output and JSON file of processing writes, so it stays valid JSON."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_finite(v) for v in o]
+    if type(o).__module__ == "numpy" and hasattr(o, "item"):  # a NumPy scalar (numpy not imported here)
+        return json_finite(o.item())
+    return o

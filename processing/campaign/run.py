@@ -56,6 +56,7 @@ from logger import LoggerError
 from logger import format as fmt
 
 from processing import ProcessingError
+from processing.output import json_finite
 from processing.analysis.session import AnalysisConfig
 
 log = logging.getLogger(__name__)
@@ -217,16 +218,6 @@ def travel_direction(km: np.ndarray, offset_km: np.ndarray, max_offset_km: float
 
 # ------------------------------------------------------------------------------ the task
 
-def _finite(o):
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    if isinstance(o, np.generic):
-        return _finite(o.item())
-    return o
 
 
 def recording_damage(rec) -> dict:
@@ -336,7 +327,7 @@ def analyse_session(path: str, cfg: AnalysisConfig, options: CampaignOptions = C
                "damaged": damage["damaged"], "damage": "; ".join(damage["reasons"]) or None,
                "exit_status": damage["exit_status"],
                "software_version": trace.get("software_version", ""), "format_version": trace.get("format_version", "")}
-    doc = _finite({"session": session, "damage": damage, "sequences": sequences, "bins": bins, "modes": modes,
+    doc = json_finite({"session": session, "damage": damage, "sequences": sequences, "bins": bins, "modes": modes,
                    "comfort_zones": zones, "frequencies_hz": [float(v) for v in a.frequencies_hz],
                    "segments_per_psd": analysis_mod._segments_per_psd(int(round(cfg.sequence_s * cfg.df_hz * 1000)), 1000),
                    "notes": list(a.notes)})
@@ -724,7 +715,7 @@ def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
                                      segments_per_psd=segments)
         method = pooled_method(direction, len(group), len(stack), segments, cfg.sequence_s)
         out.extend({**m.to_json(), "method": method, "direction": direction, "sessions": len(group)} for m in modes)
-    return _finite(out)
+    return json_finite(out)
 
 
 # ------------------------------------------------------------------------------ the campaign
@@ -759,7 +750,7 @@ def _dump_json(doc: dict, path: Path) -> None:
     from processing.output import atomic_write
 
     with atomic_write(path, "w", encoding="utf-8") as f:
-        json.dump(_finite(doc), f, indent=1, ensure_ascii=False, allow_nan=False)
+        json.dump(json_finite(doc), f, indent=1, ensure_ascii=False, allow_nan=False)
 
 
 def _touch(path: Path) -> None:

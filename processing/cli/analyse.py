@@ -70,7 +70,9 @@ def cmd_analyse(args) -> int:
         # One shape for one session or many (docs/cli.md): the analyses in the order given.
         doc = {"schema_version": ANALYSE_SCHEMA_VERSION, "analyses": [r.to_json() for r in good],
                "errors": [{"path": p, "error": e} for p, e in errors]}
-        print(json.dumps(_finite(doc), indent=1, ensure_ascii=False, allow_nan=False))
+        from processing.output import json_finite
+
+        print(json.dumps(json_finite(doc), indent=1, ensure_ascii=False, allow_nan=False))
     elif good:
         print("\n\n".join(format_table(r) for r in good))
     if folder is not None and good:
@@ -83,15 +85,6 @@ def cmd_analyse(args) -> int:
     return 0
 
 
-def _finite(o):
-    """NaN and infinities as null: the JSON stays valid JSON."""
-    if isinstance(o, float):
-        return o if o == o and o not in (float("inf"), float("-inf")) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
 
 
 def cmd_report(args) -> int:

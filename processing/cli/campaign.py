@@ -26,7 +26,8 @@ def register(sub) -> None:
 
 
 def cmd_campaign(args) -> int:
-    from processing.campaign.run import SUMMARY, CampaignOptions, SchedulerLost, _finite, run_campaign
+    from processing.campaign.run import SUMMARY, CampaignOptions, SchedulerLost, run_campaign
+    from processing.output import json_finite
 
     cfg = analysis_config(args)
     options = CampaignOptions(jobs=args.jobs or 0, scheduler=args.scheduler, progress=not args.json,
@@ -37,7 +38,7 @@ def cmd_campaign(args) -> int:
         print(f"carbody: error: {exc}", file=sys.stderr)
         return 1
     if args.json:
-        print(json.dumps(_finite(summary), indent=1, ensure_ascii=False, allow_nan=False))
+        print(json.dumps(json_finite(summary), indent=1, ensure_ascii=False, allow_nan=False))
     else:
         print(f"campaign {summary['folder']}: {len(summary['sessions'])} sessions "
               f"({len(summary['analysed'])} analysed, {len(summary['cached'])} cached, {len(summary['failed'])} failed)")

@@ -102,7 +102,8 @@ def cmd_lab_run(args) -> int:
 
 
 def cmd_lab_analyse(args) -> int:
-    from processing.lab.analysis import _finite, analyse_lab, format_table, write_tables
+    from processing.output import json_finite
+    from processing.lab.analysis import analyse_lab, format_table, write_tables
 
     folder = None
     if args.out:
@@ -111,7 +112,7 @@ def cmd_lab_analyse(args) -> int:
         folder = OutputFolder(args.out, "lab analyse", force=args.force)  # refused before any work
     r = analyse_lab(args.session)
     if args.json:
-        print(json.dumps(_finite(r.to_json()), indent=1, allow_nan=False))
+        print(json.dumps(json_finite(r.to_json()), indent=1, allow_nan=False))
     else:
         print(format_table(r))
     if folder is not None:
@@ -122,7 +123,8 @@ def cmd_lab_analyse(args) -> int:
 
 
 def cmd_lab_compare(args) -> int:
-    from processing.lab.analysis import _finite, analyse_lab, compare
+    from processing.output import json_finite
+    from processing.lab.analysis import analyse_lab, compare
 
     a, b = analyse_lab(args.a), analyse_lab(args.b)
     if not (a.response.peak_frequency_hz > 0 and a.response.peak_accelerance > 0):
@@ -137,5 +139,5 @@ def cmd_lab_compare(args) -> int:
     elif a.bars == b.bars:
         log.warning("lab compare: both sessions are recorded %s the anti-bending bars: the shift and reduction "
                     "compare two runs of one configuration", "with" if a.bars else "without")
-    print(json.dumps(_finite(compare(a, b)), allow_nan=False))
+    print(json.dumps(json_finite(compare(a, b)), allow_nan=False))
     return 0

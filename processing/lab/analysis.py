@@ -34,6 +34,7 @@ from typing import Mapping
 import numpy as np
 
 from processing import AnalysisError
+from processing.output import json_finite
 
 log = logging.getLogger(__name__)
 
@@ -377,18 +378,10 @@ def write_tables(r: LabAnalysis, out_dir: str | Path) -> list[Path]:
                 f.write(f"{c.channel},{p.frequency_hz:.6g},{p.accelerance:.8g},{p.accelerance_sd:.6g},"
                         f"{'' if p.coherence is None else f'{p.coherence:.6g}'},{p.repeats},{p.force_n:.6g},{p.accel_ms2:.6g}\n")
     js = out / "lab.json"
-    js.write_text(json.dumps(_finite(r.to_json()), indent=1), encoding="utf-8")
+    js.write_text(json.dumps(json_finite(r.to_json()), indent=1), encoding="utf-8")
     return [csv, js]
 
 
-def _finite(o):
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
 
 
 # ---- the lab report page ----------------------------------------------------------------------
