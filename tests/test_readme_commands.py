@@ -6,7 +6,7 @@ command lines that between them use every documented flag and every alternative 
 placeholders (SESSION, FILE, DIR, PORT, ...) become real values, and each line is run as a new user
 runs it: ``python -m processing.cli ...`` in a subprocess, against a small simulated session made
 once per module (``carbody record --simulate --fast --duration 30``), each run with its own copy of
-it. A row added to the README's table is exercised without touching this file (only a new
+it (``model fit`` gets a 240-s one: 30 s hold no clean sequence at a steady speed). A row added to the README's table is exercised without touching this file (only a new
 placeholder needs a value in ``placeholder_value``).
 
 Every run must give: no traceback and no internal error (exit 3), no "unrecognized arguments",
@@ -32,6 +32,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -266,16 +267,42 @@ class Instance:
         self.command = " ".join(path)
         self.sessions: list[Path] = []
         self.outputs: list[Path] = []
+        self.recorder: subprocess.Popen | None = None
         self.argv = self._instantiate(list(args))
 
     def _session(self, which: str) -> Path:
         if self.path[:1] == ("lab",):
             src = self.inputs.lazy["lab"](bars=(which == "B"))
+        elif self.command == "model fit":  # 30 s are all standing or speeding up: nothing to fit
+            src = self.inputs.lazy["long"]()
+        elif self.command == "mark":  # a mark goes to a running recording: start one
+            return self._running_recording()
         else:
             src = self.inputs.session
         dst = _copy_session(src, self.run_dir / ("s" if which != "B" else "s-b"))
         self.sessions.append(dst)
         return dst
+
+    def _running_recording(self) -> Path:
+        from logger.marks import INBOX
+
+        out = self.run_dir / "live-session"
+        self.recorder = subprocess.Popen([*CARBODY, "record", "--simulate", "--duration", "120", "--quiet", "--no-keys",
+                                          "--out", str(out)], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                         stderr=subprocess.PIPE, text=True, env=_env(), cwd=self.run_dir)
+        deadline = time.monotonic() + 120
+        while not (out / INBOX).exists():
+            assert self.recorder.poll() is None and time.monotonic() < deadline, self.recorder.stderr.read()
+            time.sleep(0.1)
+        return out
+
+    def stop(self) -> None:
+        """Stop the recording a `mark` went to (Ctrl-C: a normal stop, exit 0)."""
+        if self.recorder is not None:
+            self.recorder.send_signal(signal.SIGINT)
+            _, err = self.recorder.communicate(timeout=60)
+            assert self.recorder.returncode == 0, err
+            self.recorder = None
 
     def _fresh(self, name: str) -> Path:
         p = self.run_dir / "out" / name
@@ -474,6 +501,15 @@ def inputs(tmp_path_factory):
             cache[key] = out
         return cache[key]
 
+    def long() -> Path:
+        if "long" not in cache:  # the first 240 s: clean sequences at a steady speed (model fit)
+            out = base / "inputs" / "session-240s"
+            r = subprocess.run([*CARBODY, "record", "--simulate", "--fast", "--duration", "240", "--quiet", "--out", str(out)],
+                               capture_output=True, text=True, env=_env(), timeout=600, cwd=base)
+            assert r.returncode == 0, r.stderr
+            cache["long"] = out
+        return cache["long"]
+
     def grpc(lab: bool) -> str:
         key = ("grpc", lab)
         if key not in cache:
@@ -503,7 +539,7 @@ def inputs(tmp_path_factory):
             np.savetxt(path, cols, delimiter=",", header="t,accel_z" if time_column else "accel_z", comments="", fmt="%.6f")
         return path
 
-    inp.lazy.update(lab=lab, grpc=grpc, pty=pty, csv=csv)
+    inp.lazy.update(lab=lab, long=long, grpc=grpc, pty=pty, csv=csv)
     yield inp
     for p in inp.procs:
         p.send_signal(signal.SIGTERM)
@@ -518,6 +554,7 @@ def inputs(tmp_path_factory):
 
 
 _RUN_NUMBER = [0]
+PLAIN_EXIT: dict = {}  # exit status of each plain run, for its --debug runs
 
 
 def run(argv: list[str], cwd: Path, long_running: bool) -> subprocess.CompletedProcess:
@@ -584,7 +621,10 @@ def test_readme_command(case: Case, inputs: Inputs):
         argv = [*argv, "--debug"]
     long_running = command == "sim-daq" or "--follow" in argv or "--serve" in argv
     sessions_before = {s: snapshot(s) for s in inst.sessions}
-    r = run(argv, run_dir, long_running)
+    try:
+        r = run(argv, run_dir, long_running)
+    finally:
+        inst.stop()
     shown = f"carbody {' '.join(argv)}\nexit {r.returncode}\nstderr: {r.stderr[-1500:]}"
     assert "unrecognized arguments" not in r.stderr, shown
     assert "internal error" not in r.stderr and r.returncode != 3, shown
@@ -602,10 +642,19 @@ def test_readme_command(case: Case, inputs: Inputs):
         problem = _one_line_problem(r.stderr)
         assert problem is None, f"{problem}\n{shown}"
         return
+    if case.kind == "plain":
+        PLAIN_EXIT[(case.path, case.args)] = r.returncode
+    if case.kind != "plain" and (case.path, case.args) in PLAIN_EXIT:
+        assert PLAIN_EXIT[(case.path, case.args)] == r.returncode, (
+            f"--debug changed the exit status ({PLAIN_EXIT[(case.path, case.args)]} without):\n{shown}")
+        return
     if case.kind != "plain":
-        plain = Instance(inputs, run_dir / "plain", case.path, list(case.args))  # a fresh copy: same outcome
         (run_dir / "plain").mkdir(exist_ok=True)
-        rp = run([*case.path, *plain.argv], run_dir / "plain", long_running)
+        plain = Instance(inputs, run_dir / "plain", case.path, list(case.args))  # a fresh copy: same outcome
+        try:
+            rp = run([*case.path, *plain.argv], run_dir / "plain", long_running)
+        finally:
+            plain.stop()
         assert rp.returncode == r.returncode, f"--debug changed the exit status ({rp.returncode} without):\n{shown}"
         return
     if long_running or r.returncode != 0:
