@@ -452,14 +452,7 @@ def _cases() -> list[Case]:
 
 # Known traps other branches fix (issue 21): the lead removes a mark once its fix is merged.
 # (substring of the case id, reason)
-XFAIL: list[tuple[str, str]] = [
-    ("record --simulate --live-save FILE.rrd [--live-save inside SESSION]",
-     "issue 21: record --live-save writes into another session folder (output safety of record --live-save)"),
-    ("model fit SESSION --fit EI,k_zc --out FILE.toml --json",
-     "issue 21: model fit --out replaces an existing file without --force and writes into a session folder"),
-    ("lab run --out SESSION",
-     "lab run on the local driver without NI-DAQmx: exit 3, 'internal error: DaqNotFoundError' (not one line, exit 2)"),
-]
+XFAIL: list[tuple[str, str]] = []
 
 
 def _params():

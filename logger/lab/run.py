@@ -358,8 +358,8 @@ class LabRun:
         simulated = []
         for phys, model, kind in want:
             dev = phys.partition("/")[0]
-            d = self._device(dev)
             try:
+                d = self._device(dev)
                 product = d.product_type
                 chans = (d.ao_physical_chans if kind == "ao" else d.ai_physical_chans).channel_names
                 found[dev] = {"product_type": product, "serial": f"{d.serial_num:X}"}
@@ -367,6 +367,9 @@ class LabRun:
                     simulated.append(bool(d.is_simulated))
                 except errors.DaqError:
                     simulated.append(False)
+            except errors.DaqNotFoundError:  # no NI-DAQmx driver on this computer (nidaqmx's own check)
+                raise ConfigError("lab run: NI-DAQmx is not installed on this computer (use --daq grpc://HOST:PORT for "
+                                  "an NI gRPC Device Server, or --daq sim:// for the simulated bench)") from None
             except errors.DaqError as exc:
                 raise ConfigError(f"lab: device {dev!r} not found ({_one_line(exc)})") from None
             except errors.RpcError as exc:
