@@ -52,6 +52,7 @@ REASONS = {
     "at_window_edge": "the highest point of the window is on its edge: the maximum lies outside the window",
     "below_prominence": "the local maximum stands less than min_prominence_db above its surroundings",
     "fit_failed": "the modal fit did not converge to a mode inside the band",
+    "no_interval": "the fit gives no finite, non-degenerate 90 % interval for the mode's frequency or damping",
 }
 
 METHOD = ("maximum-likelihood (Whittle) modal fit of averaged periodograms (long segments where contiguous, "
@@ -69,6 +70,11 @@ FIT_HALF_WIDTHS = 20.0
 #: never below FIT_MIN_HZ (where the AC coupling and the sensor roll the spectrum off).
 FIT_BAND_MARGIN = 0.5
 FIT_MIN_HZ = 0.5
+#: Eigenvalues of the correlation-form information below this fraction of the largest are
+#: directions the data do not determine (dropped from its inverse); a frequency or log-damping
+#: weighing more than NULL_WEIGHT_MAX in one of them has no interval.
+EIG_RTOL = 1e-10
+NULL_WEIGHT_MAX = 1e-3
 #: Two-sided 90 % normal quantile.
 Z90 = 1.6448536269514722
 #: Long segments (modal_segment_s) resolve the peaks: a coarser kernel sampling suffices there.
@@ -533,14 +539,31 @@ def _sandwich(th: np.ndarray, data, nm: int, free: np.ndarray, bands) -> np.ndar
             c = (ws[j] * rho[:, None]).T @ ws[pos[j]]
             Jg += c + c.T
         J += g.k_eff * Jg
-    fr = np.flatnonzero(free & (np.diag(H) > 0))
+    fr = np.flatnonzero(free & (np.diag(H) > 0) & np.isfinite(np.diag(H)))
+    if not len(fr) or not np.all(np.isfinite(H[np.ix_(fr, fr)])) or not np.all(np.isfinite(J[np.ix_(fr, fr)])):
+        return None
     d = np.sqrt(np.diag(H)[fr])
-    try:  # inverted in correlation form: the amplitudes and the frequency differ by orders of magnitude
-        Hi = np.linalg.inv(H[np.ix_(fr, fr)] / np.outer(d, d)) / np.outer(d, d)
+    # Inverted in correlation form (the amplitudes and the frequency differ by orders of
+    # magnitude) by its eigen-decomposition, keeping the directions the data determine: over a
+    # narrow window the numerator's three amplitudes can be all but collinear, and whether a
+    # plain inverse of that near-singular matrix raises or returns noise depends on the LAPACK
+    # build (numpy 2.0.1/scipy 1.13.1 raised where 2.x did not, at identical f and ζ). A
+    # direction dropped as undetermined that moves a frequency or a damping makes that
+    # parameter's variance infinite (the mode then has no interval and is not identified).
+    Hn = H[np.ix_(fr, fr)] / np.outer(d, d)
+    try:
+        lam, vec = np.linalg.eigh((Hn + Hn.T) / 2)
     except np.linalg.LinAlgError:
         return None
+    keep = lam > EIG_RTOL * max(float(lam[-1]), 1e-300)
+    Hi = (vec[:, keep] / lam[keep]) @ vec[:, keep].T / np.outer(d, d)
     cov = np.zeros((p, p))
     cov[np.ix_(fr, fr)] = Hi @ J[np.ix_(fr, fr)] @ Hi
+    if not keep.all():
+        null = np.abs(vec[:, ~keep]).max(axis=1)  # each parameter's weight in the undetermined directions
+        for k, i in enumerate(fr):
+            if i < 5 * nm and i % 5 in (0, 1) and null[k] > NULL_WEIGHT_MAX:
+                cov[i, i] = np.inf
     return cov
 
 
@@ -732,6 +755,23 @@ def quantile90(dof: int | None) -> float:
     return float(stats.t.ppf(0.95, max(int(dof), 1)))
 
 
+def intervals90(fit: "FitResult", j: int) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+    """The 90 % intervals (f, ζ) of the fit's j-th mode, or None for each that the fit cannot
+    give: no covariance, a parameter on a bound (variance 0: a degenerate interval) or
+    undetermined (infinite or not finite), or an interval that leaves the physical range."""
+    if fit.sd_frequency is None or fit.sd_log_damping is None:
+        return None, None
+    fn, z = fit.frequency_hz[j], fit.damping_ratio[j]
+    sf, sz = fit.sd_frequency[j], fit.sd_log_damping[j]
+    q = quantile90(fit.interval_dof)
+    fci = zci = None
+    if math.isfinite(sf) and sf > 0 and q * sf < 0.5 * fn:
+        fci = (fn - q * sf, fn + q * sf)
+    if math.isfinite(sz) and 0 < q * sz < 5.0:  # beyond a factor e⁵ either way the interval says nothing
+        zci = (z * math.exp(-q * sz), z * math.exp(q * sz))
+    return fci, zci
+
+
 def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], labels: list[str], df: float, *,
              min_prominence_db: float, channels: tuple[str, ...] = (), spectra: list[SpectrumGroup] | None = None,
              segments_per_psd: int = 3, with_intervals: bool = True) -> tuple[list[Mode], FitResult | None, np.ndarray | None]:
@@ -798,11 +838,12 @@ def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], 
                 modes[i] = Mode(lab, band, fn, None, None, None, True, None, METHOD, channels, "configured band", n,
                                 prominence_db=prom, damping_note="narrower than the resolution (Δf): damping not resolved")
                 continue
-            if fit.sd_frequency is not None and fit.sd_log_damping is not None:
-                sf, sz = fit.sd_frequency[j], fit.sd_log_damping[j]
-                q = quantile90(fit.interval_dof)
-                fci = (fn - q * sf, fn + q * sf)
-                zci = (z * math.exp(-q * sz), z * math.exp(q * sz))
+            if with_intervals:
+                fci, zci = intervals90(fit, j)
+                if fci is None or zci is None:
+                    modes[i] = Mode(lab, band, fn, z, None, None, False, "no_interval", METHOD, channels,
+                                    "configured band", n, prominence_db=prom)
+                    continue
             modes[i] = Mode(lab, band, fn, z, fci, zci, True, None, METHOD, channels, "configured band", n,
                             prominence_db=prom)
         for j, (i, *_rest) in enumerate(starts):

@@ -801,11 +801,12 @@ def _bin_damping(b: "SpeedBin", freqs, modes, cfg: AnalysisConfig, n_seq: int, u
                           cfg.df_hz, k_eff=k_eff, iterations=2, units=units)
     if not fit.ok or fit.sd_log_damping is None:
         return
-    q = modal.quantile90(fit.interval_dof)
     for j, n in enumerate(names):
-        z, sz = fit.damping_ratio[j], fit.sd_log_damping[j]
-        setattr(b, f"{n}_damping", z)
-        setattr(b, f"{n}_damping_ci", [z * math.exp(-q * sz), z * math.exp(q * sz)])
+        _, zci = modal.intervals90(fit, j)
+        if zci is None:  # no finite interval: no damping for this bin
+            continue
+        setattr(b, f"{n}_damping", fit.damping_ratio[j])
+        setattr(b, f"{n}_damping_ci", list(zci))
 
 
 def _position(chain: dict) -> float | None:

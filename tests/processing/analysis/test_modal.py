@@ -23,6 +23,17 @@ def _sequence_psds(x, fs=FS, seq_s=20.0):
     return f, np.array([welch_psd(s, fs, DF, 50.0)[1] for s in seqs])
 
 
+def assert_has_intervals(m):
+    """An identified mode carries both finite 90 % intervals around its estimates, or says why
+    not (``damping_note``): never a bare None."""
+    assert m.identified, (m.name, m.reason)
+    if m.damping_note is None:
+        assert m.frequency_ci is not None and m.damping_ratio_ci is not None, (
+            f"{m.name} identified without its intervals and without a damping_note: f {m.frequency_ci}, ζ {m.damping_ratio_ci}")
+        assert m.frequency_ci[0] < m.frequency_hz < m.frequency_ci[1], (m.name, m.frequency_hz, m.frequency_ci)
+        assert m.damping_ratio_ci[0] < m.damping_ratio < m.damping_ratio_ci[1], (m.name, m.damping_ratio, m.damping_ratio_ci)
+
+
 CASES = [(0.05, 0.01), (0.1, 0.02), (0.2, 0.05)]  # (bounce ζ at 1.75 Hz, bending ζ at 8.45 Hz): each mode's range on a carbody
 LONG_S = 160.0  # AnalysisConfig.modal_segment_s
 
@@ -37,9 +48,10 @@ def _run(zb, ze, minutes, seeds, long=True):
         f, psds = _sequence_psds(x)
         spectra = [modal.long_segment_group(x, FS, LONG_S, 20.0)] if long else None
         modes, fit, _ = modal.identify(f, psds, BANDS, ["bounce", "bending"], DF, min_prominence_db=3.0, spectra=spectra)
-        assert fit.ok and all(m.identified for m in modes)
+        assert fit.ok and all(m.identified for m in modes), [(m.name, m.reason) for m in modes]
         row = []
         for m, (fn, z) in zip(modes, ((1.75, zb), (8.45, ze))):
+            assert_has_intervals(m)
             row.append((m.frequency_hz - fn, m.damping_ratio / z - 1, m.damping_ratio_ci[0] <= z <= m.damping_ratio_ci[1],
                         m.frequency_ci[0] <= fn <= m.frequency_ci[1]))
         out.append(row)
