@@ -268,6 +268,15 @@ class DiskBudget:
         return None
 
 
+def _number(value) -> float:
+    """A recorded chain value as a positive number, 0.0 where it is unknown ("unknown", "", None)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return 0.0
+    return x if math.isfinite(x) and x > 0 else 0.0
+
+
 #: Seconds of samples per judgement of the running signal (carbody check's default length).
 SIGNAL_WINDOW_S = 10.0
 
@@ -282,11 +291,16 @@ class SignalWatch:
     def __init__(self, channels: Sequence[ChannelDescriptor], cfg: RecordingConfig, rate_hz: float):
         by_name = {c.name: c for c in cfg.channels}
         self.names = [c.name for c in channels]
-        self._judge: list[tuple[float, str, float]] = []  # sensitivity mV/(m/s²), module, ±range m/s²
+        # (sensitivity mV/(m/s²), module, ±range m/s²), or None where the chain is unknown (an
+        # imported file says "unknown"): such a channel is not judged, never guessed.
+        self._judge: list[tuple[float, str, float] | None] = []
         for d in channels:
             c = by_name.get(d.name)
-            sens = c.sensitivity_mv_per_ms2 if c is not None else (d.sensitivity or 10.0)
-            rng = float(d.extra.get("range_ms2", "0") or 0) or (c.range_ms2 if c is not None else 0.0) or 5000.0 / sens
+            sens = c.sensitivity_mv_per_ms2 if c is not None else _number(d.sensitivity)
+            if not sens:
+                self._judge.append(None)
+                continue
+            rng = _number(d.extra.get("range_ms2")) or (c.range_ms2 if c is not None else 0.0) or 5000.0 / sens
             self._judge.append((sens, d.daq_module, rng))
         self.rate = float(rate_hz)
         self.settle = int(round(cfg.daq.settle_seconds * self.rate))
@@ -320,6 +334,8 @@ class SignalWatch:
         rms = np.sqrt(np.maximum(self._q / self._n - mean * mean, 0.0))
         out = []
         for k, name in enumerate(self.names):
+            if self._judge[k] is None:
+                continue
             sens, module, rng = self._judge[k]
             j = judge_signal(float(rms[k]), float(self._peak[k]), sensitivity_mv_per_ms2=sens, daq_module=module, range_ms2=rng)
             if j.verdict != self.state[name]:

@@ -700,8 +700,9 @@ def test_the_readme_table_is_parsed_into_runnable_forms():
     gps = [v for w, vs in forms if w.startswith("carbody gps --port") for v in vs]
     assert ["gps", "--port", "auto", "--seconds", "10"] in gps and ["gps", "--port", "PORT", "--follow"] in gps
     assert ["gps", "--file", "CAPTURE", "--json"] in [v for w, vs in forms if w.startswith("--file") for v in vs]
-    model = {tuple(v) for w, vs in forms if w.startswith("carbody model eigen") for v in vs}
-    assert model == {("model", s) for s in ("eigen", "frf", "psd", "rms")}
+    model = [tuple(v) for w, vs in forms if w.startswith("carbody model eigen") for v in vs]
+    assert [v[:2] for v in model] == [("model", s) for s in ("eigen", "frf", "psd", "rms")]  # each alternative once
+    assert any("--json" in v for v in model) and any("--json" not in v for v in model)  # the optional part both ways
 
 
 def test_every_flag_the_readme_documents_is_an_option_of_its_command():
@@ -719,7 +720,8 @@ def _shared_options() -> list[tuple[str, str]]:
         if len(cells) != 3 or not cells[0].startswith("`--"):
             continue
         options = [o for o in re.findall(r"`(--[a-z][a-z-]*)", cells[0])]
-        for item in re.split(r",\s*(?![^()]*\))", cells[2]):
+        where = cells[2].split(";")[0]  # a "; never …" clause names the commands that do not take it
+        for item in re.split(r",\s*(?![^()]*\))", where):
             m = re.match(r"\s*([a-z][a-z -]*?)\s*(\((.*)\))?\s*$", item)
             assert m, f"docs/cli.md: cannot read the 'where' entry {item!r}"
             words = [w for w in m.group(1).split() if not w.startswith("-")]
