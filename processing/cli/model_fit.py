@@ -31,22 +31,15 @@ def register(sub) -> None:
     p.set_defaults(func=_cmd_fit)
 
 
-def _parse_band(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in text.split(":"))
-    except ValueError:
-        raise AnalysisError(f"--band expects FMIN:FMAX in Hz, got {text!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-        raise AnalysisError(f"--band needs 0 < FMIN < FMAX, got {text!r}")
-    return lo, hi
 
 
 def _cmd_fit(args) -> int:
     from processing.model.fit import FORWARD_MODEL, _check_names, fit_sessions, write_fit_toml
+    from processing.model.cli_args import parse_band
     from processing.model.params import parse_overrides
 
     names = _check_names(args.fit.split(","))
-    band = _parse_band(args.band)
+    band = parse_band(args.band)
     if not (math.isfinite(args.df) and 0.01 <= args.df <= 1.0):
         raise AnalysisError(f"--df must be between 0.01 and 1 Hz, got {args.df:g}")
     for s in args.sessions:

@@ -57,6 +57,7 @@ def with_and_without(tmp_path_factory, carbody):
     return d
 
 
+@pytest.mark.slow  # two paced 60-s recordings (real time, as on a train): the long target
 def test_the_acceleration_is_identical_with_and_without_the_live_view(with_and_without):
     d = with_and_without
     plain, live = Recording(d / "plain"), Recording(d / "live")
@@ -69,6 +70,7 @@ def test_the_acceleration_is_identical_with_and_without_the_live_view(with_and_w
     assert plain.closing["live_view_frames"] == "0"
 
 
+@pytest.mark.slow  # two paced 60-s recordings (real time, as on a train): the long target
 def test_the_rrd_holds_acceleration_spectrum_speed_and_map(with_and_without):
     d = with_and_without
     rrd = read_rrd(d / "live.rrd")

@@ -14,6 +14,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 
 from logger.reader import Recording, load_channel
 from logger.sim_daq import FakeDaqServer
@@ -83,6 +84,7 @@ def _run_once(k: int, delay_s: float, carbody, env, tmp_path) -> dict:
             "lost_s": (acquired - min(counts)) / RATE, "recovered_flag": rec.recovered}
 
 
+@pytest.mark.slow  # 20 killed gRPC recordings; the quick suite kills one (tests/logger/test_recorder.py)
 def test_kill_9_twenty_times_loses_at_most_one_second_and_keeps_the_rest_bit_identical(carbody, env, tmp_path):
     rng = np.random.default_rng(20241214)
     delays = rng.uniform(1.5, 4.0, RUNS)
