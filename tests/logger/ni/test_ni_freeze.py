@@ -157,8 +157,22 @@ def test_a_server_that_answers_again_is_recovered_and_the_recording_goes_on(fake
     blocks = list(rec.blocks("ch0"))
     after = [b for b in blocks if b.first_sample_index >= gap.sample_index + gap.lost_samples]
     assert sum(len(b.samples) for b in after) >= 3.0 * RATE  # it went on recording
+    # Before the gap the indices are the device's own: bit-identical. After it, the index is the
+    # recovery's estimate (the gap's length within 20 ms, asserted above): the samples are still
+    # the device's, bit for bit, at one offset within that tolerance for the whole rest of the run.
+    end_of_gap = gap.sample_index + gap.lost_samples
     for b in blocks:
-        want = server.expected_samples(b.first_sample_index, len(b.samples), 2, RATE)[0].astype(np.float32)
+        if b.first_sample_index < end_of_gap:
+            want = server.expected_samples(b.first_sample_index, len(b.samples), 2, RATE)[0].astype(np.float32)
+            assert np.array_equal(b.samples, want)
+    tol = int(0.02 * RATE)
+    first = after[0]
+    offsets = [d for d in range(-tol, tol + 1)
+               if np.array_equal(first.samples, server.expected_samples(first.first_sample_index + d, len(first.samples), 2, RATE)[0]
+                                 .astype(np.float32))]
+    assert len(offsets) == 1, offsets
+    for b in after:
+        want = server.expected_samples(b.first_sample_index + offsets[0], len(b.samples), 2, RATE)[0].astype(np.float32)
         assert np.array_equal(b.samples, want)
 
 
