@@ -92,6 +92,9 @@ class AnalysisConfig:
     # lightest damped mode (ζ 0.01 at 1.75 Hz: half-power width 0.035 Hz = 6 bins of 1/160 s).
     # Runs shorter than this use their sequences' PSDs. 0: the sequences' PSDs only.
     modal_segment_s: float = 160.0
+    # Length of the carbody (m) for naming modes by their shape along it
+    # (processing.analysis.naming): 26.4 m, the UIC-X coach of the thesis's vehicle (an input).
+    carbody_length_m: float = 26.4
     timezone: str = ""  # IANA zone of the report's local times ("" = the analysing machine's)
 
     def __post_init__(self) -> None:
@@ -113,7 +116,7 @@ def _validate_config(c: "AnalysisConfig") -> None:
         return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
     for name in ("sequence_s", "df_hz", "psd_max_hz", "bin_width_kmh", "max_speed_gap_s", "max_speed_range_kmh",
-                 "comfort_step_s", "comfort_zone_s"):
+                 "comfort_step_s", "comfort_zone_s", "carbody_length_m"):
         v = getattr(c, name)
         if not (finite(v) and v > 0):
             bad(name, "must be a number > 0", v)
@@ -817,72 +820,72 @@ def _position(chain: dict) -> float | None:
     return v if math.isfinite(v) else None
 
 
-#: Naming by phase needs a channel within this distance of the carbody's centre and one at
-#: least END_CHANNEL_M from it (beyond the first bending mode's nodes, ≈ 0.22 L from each end
-#: of a free beam: ±7.3 m on a 26.4-m carbody; the thesis's model evaluates mid-carbody and
-#: above the bogie, ±9.5 m).
-MID_CHANNEL_M = 2.0
-END_CHANNEL_M = 5.0
-
-
 def naming_channels(recording: Recording, channel: str, sequences, modes, info: dict, cfg: AnalysisConfig,
                     n_seq: int, notes: list[str]) -> None:
-    """With a vertical channel near mid-carbody and one towards an end, name the modes from the
-    cross-spectrum at each mode (bounce in phase, bending in antiphase; polarity applied) and
-    give the singular values of the pooled spectral matrix; otherwise the bands name them."""
-    from processing.analysis import modal
+    """With two or more vertical channels at known positions, name the modes from their measured
+    shape along the carbody (:mod:`processing.analysis.naming`: the cross-spectral matrix at each
+    mode, polarity applied, against bounce, pitch and the free-free beam's first bending), whatever
+    the configured bands; a candidate that matches neither is not identified (reason). Also gives
+    the singular values of the pooled spectral matrix. With one channel the bands name them."""
+    from processing.analysis import naming
 
     chains = {c: channel_chain(recording, c) for c in recording.channels}
     vertical = [c for c in recording.channels if chains[c].get("axis", "z") == "z" and _position(chains[c]) is not None
                 and recording.message_count(fmt.accel_topic(c)) > 0]
     if len(vertical) < 2:
         return
-    mids = [c for c in vertical if abs(_position(chains[c])) <= MID_CHANNEL_M]
-    ends = [c for c in vertical if abs(_position(chains[c])) >= END_CHANNEL_M]
-    if not mids or not ends:
-        info["naming"] = "configured band (no pair of vertical channels at mid-carbody and towards an end)"
+    vertical = [channel, *[c for c in vertical if c != channel]] if channel in vertical else vertical
+    x = [_position(chains[c]) for c in vertical]
+    if not naming.distinguishable(x, cfg.carbody_length_m):
+        info["naming"] = "configured band (the channels' positions cannot tell bounce from bending)"
         for m in modes:
             m.naming = info["naming"]
         return
-    a = channel if channel in mids else mids[0]
-    b = max(ends, key=lambda c: abs(_position(chains[c])))
     used = set(info.get("used_start_indices", []))
     total, count, freqs = None, 0, None
-    for (ia, _, fs, xa, _), (ib, _, _, xb, _) in zip(sequence_spans(recording, a, n_seq), sequence_spans(recording, b, n_seq)):
-        if ia != ib or ia not in used or len(xa) != len(xb) or len(xa) < n_seq:
+    for spans in zip(*(sequence_spans(recording, c, n_seq) for c in vertical)):
+        if len({s[0] for s in spans}) != 1 or spans[0][0] not in used or len({len(s[3]) for s in spans}) != 1 \
+                or len(spans[0][3]) < n_seq:
             continue
-        freqs, G = welch_csd_matrix(np.vstack([xa, xb]), fs, cfg.df_hz, cfg.psd_max_hz)
+        freqs, G = welch_csd_matrix(np.vstack([s[3] for s in spans]), spans[0][2], cfg.df_hz, cfg.psd_max_hz)
         total = G if total is None else total + G
         count += 1
     if total is None:
         return
     G = total / count
-    sign = 1.0
-    try:
-        sign = float(chains[a].get("polarity", "1")) * float(chains[b].get("polarity", "1"))
-    except ValueError:
-        pass
+    sign = np.ones(len(vertical))
+    for i, c in enumerate(vertical):
+        try:
+            sign[i] = float(chains[c].get("polarity", "1"))
+        except ValueError:
+            pass
+    G = G * sign[None, :, None] * sign[None, None, :]
     ident = [m for m in modes if m.identified]
-    phases, cohs = [], []
-    for m in ident:
-        k = int(np.argmin(np.abs(freqs - m.frequency_hz)))
-        gab = G[k, 0, 1] * sign
-        cohs.append(float(abs(gab) ** 2 / max(G[k, 0, 0].real * G[k, 1, 1].real, 1e-300)))
-        phases.append(float(np.degrees(np.angle(gab))))
-    names, how = modal.name_by_phase(ident, phases, cohs)
-    for m, nm, ph, co in zip(ident, names, phases, cohs):
-        m.name, m.phase_deg, m.coherence = nm, ph, co
-    rest = [n for n in MODE_NAMES if n not in {m.name for m in ident}]
+    ks = [int(np.argmin(np.abs(freqs - m.frequency_hz))) for m in ident]
+    shapes = naming.name_by_shape([G[k] for k in ks], x, cfg.carbody_length_m, [m.frequency_hz for m in ident])
+    how = (f"shape along the carbody ({', '.join(f'{c} at {p:+g} m' for c, p in zip(vertical, x))}; "
+           f"carbody {cfg.carbody_length_m:g} m): MAC with bounce, pitch and free-free first bending")
+    for m, k, sh in zip(ident, ks, shapes):
+        gab = G[k, 0, 1]
+        m.coherence = float(abs(gab) ** 2 / max(G[k, 0, 0].real * G[k, 1, 1].real, 1e-300))
+        m.phase_deg = float(np.degrees(np.angle(gab)))
+        if sh.name is None:
+            m.name, m.identified, m.reason = "unnamed", False, sh.reason
+        else:
+            m.name = sh.name
+    rest = [n for n in MODE_NAMES if n not in {m.name for m in modes if m.identified}]
     for m in modes:
-        m.channels, m.naming = (a, b), how
-        if not m.identified:
-            m.name = rest.pop(0) if rest else m.name
+        m.channels, m.naming = tuple(vertical), how
+        if not m.identified and m.name in MODE_NAMES:
+            m.name = rest.pop(0) if rest else "unnamed"
     info["naming"] = how
-    info["naming_channels"] = [a, b]
-    info["singular_values"] = np.linalg.eigvalsh(G)[:, ::-1].real  # (n_f, 2), largest first
+    info["naming_channels"] = list(vertical)
+    info["naming_mac"] = [dict(sh.mac) for sh in shapes]
+    info.setdefault("reasons", {}).update(naming.REASONS)
+    info["singular_values"] = np.linalg.eigvalsh(G)[:, ::-1].real  # (n_f, n), largest first
     if any(m.name != lab for m, lab in zip(modes, MODE_NAMES)):
-        notes.append(f"modes named from the phase between {a} and {b}: the mode found in the bounce band is "
-                     f"{modes[0].name}, in the bending band {modes[1].name}")
+        notes.append(f"modes named from their shape along the carbody ({', '.join(vertical)}): the candidate in the "
+                     f"bounce band is {modes[0].name}, in the bending band {modes[1].name}")
 
 
 def analysis_tables(a: "Analysis") -> dict[str, dict[str, list]]:

@@ -33,7 +33,7 @@ def test_two_channels_name_the_modes_from_the_phase(two_channel_run):
     a = analyse(two_channel_run)
     modes = {m.name: m for m in a.modes}
     assert set(modes) == {"bounce", "bending"}
-    assert modes["bounce"].naming.startswith("phase between channels")
+    assert modes["bounce"].naming.startswith("shape along the carbody")
     assert modes["bounce"].channels == ("carbody_mid_z", "carbody_bogie1_z")
     assert abs(modes["bounce"].phase_deg) < 30 and abs(modes["bending"].phase_deg) > 150  # in phase / antiphase
     assert min(modes["bounce"].coherence, modes["bending"].coherence) > 0.8
@@ -45,7 +45,7 @@ def test_two_channels_name_the_modes_from_the_phase(two_channel_run):
     swapped = {m.name: m for m in b.modes}
     for name in ("bounce", "bending"):
         assert swapped[name].frequency_hz == pytest.approx(modes[name].frequency_hz, abs=1e-9)
-    assert any("named from the phase" in n for n in b.notes)
+    assert any("named from their shape" in n for n in b.notes)
     assert [s.bending_hz for s in b.sequences] == [s.bending_hz for s in a.sequences]
 
 
