@@ -20,6 +20,8 @@ def register(sub) -> None:
     p.add_argument("--fit", default=",".join(DEFAULT_FIT), metavar="NAME,...",
                    help=f"parameters to fit (default {','.join(DEFAULT_FIT)}; any of {', '.join(FIT_NAMES)})")
     p.add_argument("--params", default="series_21_76", help="starting parameter set: a built-in name or a TOML file (default series_21_76)")
+    p.add_argument("--start-from", metavar="SET", help="start the fitted parameters at another set's values (e.g. reference); "
+                   "the unfitted ones stay --params's")
     p.add_argument("--carbody", choices=CARBODY_MODELS, default="flexible")
     p.add_argument("--suspension", choices=SUSPENSION_MODELS, default="A")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one starting value (repeatable)")
@@ -53,7 +55,8 @@ def _cmd_fit(args) -> int:
 
         target = output_file(args.out, force=args.force, what="the parameter set")
     result, start = fit_sessions(args.sessions, params=args.params, names=names, carbody=args.carbody, suspension=args.suspension,
-                                 overrides=parse_overrides(args.set), band_hz=band, df_hz=args.df)
+                                 overrides=parse_overrides(args.set), band_hz=band, df_hz=args.df,
+                                 start_from=args.start_from)
     if target is not None:
         from processing.output import atomic_path
 
@@ -67,9 +70,12 @@ def _cmd_fit(args) -> int:
           f"{len(result.bins)} speed bins, {lo:.0f}–{hi:.0f} km/h, band {band[0]:g}–{band[1]:g} Hz")
     print(f"{'parameter':18s} {'start':>12s} {'fitted':>12s} {'95 % interval':>27s}")
     for n, p in result.parameters.items():
-        ci = f"{p['ci'][0]:.5g} … {p['ci'][1]:.5g}" if p["fitted"] else "(kept at start)"
+        ci = (f"{p['ci'][0]:.5g} … {p['ci'][1]:.5g}" if p["ci"] else "none (poor fit)") if p["fitted"] else "(kept at start)"
         print(f"{n:18s} {p['start']:12.5g} {p['value']:12.5g} {ci:>27s}")
-    print(f"residual (r.m.s. of ln measured/predicted PSD): {result.residual:.3f}")
+    print(f"residual (r.m.s. of ln measured/predicted PSD): {result.residual:.3f}; noise floor "
+          f"{result.quality.get('noise_floor', float('nan')):.3f}")
+    if result.quality.get("poor_fit"):
+        print(f"POOR FIT: {result.quality['note']}")
     for u in result.unidentifiable:
         print(f"not constrained by these data: {u['name']}: {u['reason']}")
     strong = [(a, b, c) for a, d in result.correlation.items() for b, c in d.items() if a < b and abs(c) > 0.8]

@@ -212,12 +212,15 @@ class FitResult:
     forward_model: str = ""
     session_ids: list[str] = field(default_factory=list)
     speed_range_kmh: tuple[float, float] | None = None
+    quality: dict = field(default_factory=dict)  # residual against the noise floor (fit_bins)
 
     def to_json(self) -> dict:
         return {
             "schema_version": FIT_SCHEMA_VERSION,
             "parameters": self.parameters,
             "residual": self.residual,
+            "noise_floor": self.quality.get("noise_floor"),
+            "poor_fit": self.quality.get("poor_fit"),
             "unidentifiable": [u["name"] for u in self.unidentifiable],
             "sessions": self.sessions,
         }
@@ -269,17 +272,24 @@ def fit_bins(bins: Sequence[BinData], f: np.ndarray, *, start: VehicleParams, na
         unident.append({"name": "incoherent_ratio", "reason": "needs at least 3 speed bins (the geometric filter's notches move "
                         f"with speed); the data have {len(usable)}"})
     theta0 = _initial_guess(fwd, free)
-    for _ in range(len(names) + 1):  # drop what the data do not constrain, refit the rest
-        fwd.names = tuple(free)
-        sol, se, corr, rho, s2 = _solve(fwd, theta0)
-        bad = _unconstrained(fwd.names, sol.x, se, corr, max_rel_se)
-        if not bad:
-            break
-        for name, reason in bad.items():
-            unident.append({"name": name, "reason": reason})
-        keep = [i for i, n in enumerate(free) if n not in bad]
-        free = [free[i] for i in keep]
-        theta0 = np.concatenate([sol.x[keep], sol.x[-1:]])
+    floor = noise_floor(fwd)
+    free0 = list(free)
+    sol, se, corr, rho, s2, free, dropped = _fit_from(fwd, theta0, free0, max_rel_se)
+    starts = 1
+    if _psd_residual(fwd, sol) > POOR_FIT_RATIO * floor:
+        # a poor minimum, or a model that cannot explain the data: try other starts (log-parameter
+        # space, each fitted parameter ×/÷ 2 from the first start) and keep the lowest cost
+        for offs in RESTARTS[: MAX_RESTARTS]:
+            t0 = theta0.copy()
+            t0[:-1] += math.log(2.0) * np.resize(np.asarray(offs, float), t0.size - 1)
+            cand = _fit_from(fwd, t0, free0, max_rel_se)
+            starts += 1
+            if cand[0].cost < sol.cost * (1 - 1e-3):
+                sol, se, corr, rho, s2, free, dropped = cand
+            if _psd_residual(fwd, sol) <= POOR_FIT_RATIO * floor:
+                break
+    unident = unident + dropped
+    fwd.names = tuple(free)
     theta = sol.x
     vals = fwd.values(theta)
     z = 1.959964
@@ -295,8 +305,22 @@ def fit_bins(bins: Sequence[BinData], f: np.ndarray, *, start: VehicleParams, na
             sv = fwd.start_value(name)
             params[name] = {"value": sv, "ci": [sv, sv], "start": sv, "fitted": False}
     params = {n: params[n] for n in names}
-    r = sol.fun.reshape(len(usable), -1) / np.sqrt(fwd.n_seq)[:, None]
-    residual = float(np.sqrt(np.mean(r[:, : fwd.f_out.size] ** 2)))
+    residual = _psd_residual(fwd, sol)
+    poor = residual > POOR_FIT_RATIO * floor
+    if poor:
+        for p in params.values():
+            if p["fitted"]:
+                p["ci"] = None
+                p["note"] = "no interval: the fit's residual is above the noise floor (see quality)"
+    quality = {"residual": residual, "noise_floor": floor, "ratio": residual / floor if floor > 0 else float("inf"),
+               "poor_fit": bool(poor), "starts": starts,
+               "note": (f"residual {residual:.3f} is {residual / floor:.2f}× the noise floor {floor:.3f} (the spectra's own "
+                        f"sampling variance) after {starts} start(s): a poor minimum, or the unfitted parameters / the forward "
+                        "model cannot explain the data; no intervals are given" if poor else
+                        f"residual {residual:.3f} at the noise floor {floor:.3f} (ratio {residual / floor:.2f} <= "
+                        f"{POOR_FIT_RATIO:g})")}
+    if poor:
+        log.warning("model fit: %s", quality["note"])
     exc_changes: dict[str, Any] = {k: params[k]["value"] for k in EXCITATION_FIT_NAMES if k in params}
     exc = dataclasses.replace(excitation, **exc_changes)
     fwd_names = fwd.names
@@ -314,12 +338,62 @@ def fit_bins(bins: Sequence[BinData], f: np.ndarray, *, start: VehicleParams, na
     return FitResult(params, residual, unident, list(sessions), start.name, carbody, suspension, exc,
                      (float(band_hz[0]), float(band_hz[1])),
                      tuple(corners_hz), point_m, vals["noise_asd"], correlation, int(sol.nfev), bins_out,
-                     forward_model=FORWARD_MODEL)
+                     forward_model=FORWARD_MODEL, quality=quality)
 
 
 FORWARD_MODEL = ("vehicle model (carbody, suspension as chosen, rigid track) at each clean sequence's mean speed; coherent "
                  "track input with the wheelsets' delays plus the incoherent per-wheelset part and the contact filter; the "
                  "recording's chain high-passes; a white noise floor; the Welch estimator's Hann window")
+
+
+#: A fit whose PSD residual exceeds the noise floor by more than this factor is a poor fit. On a
+#: simulated series 21-76 run (tests/processing/test_model_fit.py, seed 1) the fit at the truth
+#: has 1.02× the floor and one whose unfitted parameters are the reference set's 1.83×; the
+#: floor's own sampling spread over ~2000 correlated residuals is a few per cent.
+POOR_FIT_RATIO = 1.25
+#: Sign patterns (×/÷ 2 per fitted parameter, in log space) of the restarts after a poor fit.
+RESTARTS = ((1, -1, 1, -1, 1, -1), (-1, 1, -1, 1, -1, 1), (1, 1, -1, -1, 1, 1))
+MAX_RESTARTS = 3
+
+
+def noise_floor(fwd: "_Forward") -> float:
+    """The r.m.s. the PSD residual ln(measured/predicted) has when the model is right: the
+    averaged periodogram's own sampling spread, √ψ′(ν/2) per bin (ν its degrees of freedom, as in
+    :func:`_solve`; the log of a χ²_ν/ν variable has variance ψ′(ν/2)), r.m.s. over the bins."""
+    from scipy.special import polygamma
+
+    nu = _dof(fwd)
+    return float(np.sqrt(np.mean(polygamma(1, nu / 2))))
+
+
+def _dof(fwd: "_Forward") -> np.ndarray:
+    k_seg = max(1, int(round(2 * fwd.sequence_s / fwd.segment_s)) - 1)
+    return fwd.n_seq * 2 * k_seg / (1 + 2 * 0.167**2 * (k_seg - 1) / k_seg)
+
+
+def _psd_residual(fwd: "_Forward", sol) -> float:
+    """r.m.s. of ln(measured/predicted) over the fitted PSD bins (unweighted)."""
+    r = sol.fun.reshape(len(fwd.bins), -1) / np.sqrt(fwd.n_seq)[:, None]
+    return float(np.sqrt(np.mean(r[:, : fwd.f_out.size] ** 2)))
+
+
+def _fit_from(fwd: "_Forward", theta0: np.ndarray, free: list[str], max_rel_se: float):
+    """Solve from ``theta0``; drop what the data do not constrain and refit the rest. Returns
+    (sol, se, corr, rho, s2, the names left free, the dropped ones with their reasons)."""
+    free = list(free)
+    dropped: list[dict] = []
+    for _ in range(len(free) + 1):
+        fwd.names = tuple(free)
+        sol, se, corr, rho, s2 = _solve(fwd, theta0)
+        bad = _unconstrained(fwd.names, sol.x, se, corr, max_rel_se)
+        if not bad:
+            break
+        for name, reason in bad.items():
+            dropped.append({"name": name, "reason": reason})
+        keep = [i for i, n in enumerate(free) if n not in bad]
+        free = [free[i] for i in keep]
+        theta0 = np.concatenate([sol.x[keep], sol.x[-1:]])
+    return sol, se, corr, rho, s2, free, dropped
 
 
 def _rms_residuals(fwd: "_Forward", pred: np.ndarray) -> np.ndarray:
@@ -338,8 +412,7 @@ def _solve(fwd: "_Forward", theta0: np.ndarray):
     # segments at 50 % overlap: 2K/(1 + 2ρ²(K − 1)/K), ρ = 0.167 (Welch 1967).
     from scipy.special import digamma
 
-    k_seg = max(1, int(round(2 * fwd.sequence_s / fwd.segment_s)) - 1)
-    nu = fwd.n_seq * 2 * k_seg / (1 + 2 * 0.167**2 * (k_seg - 1) / k_seg)
+    nu = _dof(fwd)
     bias = (digamma(nu / 2) - np.log(nu / 2))[:, None]
     log_meas = np.log(np.maximum(fwd.measured, 1e-300)) - bias
 
@@ -457,19 +530,25 @@ def bins_from_analyses(analyses, bin_width_kmh: float = 10.0) -> tuple[list[BinD
 
 def fit_sessions(paths: Sequence[str | Path], *, params: str | Path = "series_21_76", names: Sequence[str] = DEFAULT_FIT,
                  carbody: str = "flexible", suspension: str = "A", overrides=None, band_hz=(0.7, 16.0),
-                 min_sequences: int = 2, df_hz: float = 0.05) -> tuple[FitResult, VehicleParams]:
+                 min_sequences: int = 2, df_hz: float = 0.05, start_from: str | Path | None = None) -> tuple[FitResult, VehicleParams]:
     """Analyse the sessions (``processing.analysis.session``, with ``df_hz``) and fit the model to them.
 
     ``df_hz`` 0.05 (one 20-s Hann segment per sequence) rather than the analysis's default 0.1:
     a structural damping of 0.01 at 8.45 Hz has a half-power width of 0.17 Hz, which 10-s
     segments barely resolve; with 20-s segments the damping's error halves (measured on
-    simulated runs: 20 % → 13 % worst of ten seeds)."""
+    simulated runs: 20 % → 13 % worst of ten seeds). ``start_from``: another set (e.g. the
+    published ``reference``) whose values of the fitted parameters are the start; the unfitted
+    ones stay ``params``'s."""
     from logger.reader import Recording
     from processing.analysis.session import AnalysisConfig, analyse
 
     names = _check_names(names)
     start = load_params(params, overrides)
     excitation = load_excitation(params)
+    if start_from is not None:
+        other, other_exc = load_params(start_from), load_excitation(start_from)
+        start = start.replace(**{n: getattr(other, n) for n in names if n in PARAM_SECTIONS})
+        excitation = dataclasses.replace(excitation, **{n: getattr(other_exc, n) for n in names if n in EXCITATION_FIT_NAMES})
     analyses = []
     for p in paths:
         try:
@@ -500,6 +579,11 @@ def _toml_value(v) -> str:
     return json.dumps(str(v), ensure_ascii=False)
 
 
+def _ci_text(p: dict, fmt: str) -> str:
+    ci = p.get("ci")
+    return f"95 % interval {ci[0]:{fmt}} … {ci[1]:{fmt}}" if ci else "no interval (poor fit: residual above the noise floor)"
+
+
 def write_fit_toml(result: FitResult, start: VehicleParams, path: str | Path) -> Path:
     """A parameter set (like params/*.toml) with the fitted values and a ``[provenance]`` table;
     ``--params FILE``, ``simulation.vehicle_params`` and the report overlay take it."""
@@ -524,12 +608,15 @@ def write_fit_toml(result: FitResult, start: VehicleParams, path: str | Path) ->
         f"chain_corners_hz = {_toml_value(list(result.corners_hz))}",
         f"noise_asd = {_toml_value(result.noise_asd)}",
         f"unidentifiable = {_toml_value([u['name'] for u in result.unidentifiable])}",
+        *([f"noise_floor = {_toml_value(result.quality['noise_floor'])}", f"poor_fit = {_toml_value(result.quality['poor_fit'])}",
+           f"quality = {_toml_value(result.quality['note'])}"] if result.quality else []),
         f"forward_model = {_toml_value(FORWARD_MODEL)}",
     ]
     for u in result.unidentifiable:
         lines.append(f"# not constrained: {u['name']}: {u['reason']}")
     for name, p in result.parameters.items():
-        lines += ["", f"[provenance.parameters.{name}]", f"value = {_toml_value(p['value'])}", f"ci = {_toml_value(p['ci'])}",
+        lines += ["", f"[provenance.parameters.{name}]", f"value = {_toml_value(p['value'])}",
+                  *([f"ci = {_toml_value(p['ci'])}"] if p["ci"] is not None else ["# no interval: poor fit (see quality)"]),
                   f"start = {_toml_value(p['start'])}", f"fitted = {_toml_value(p['fitted'])}"]
     for section in dict.fromkeys(PARAM_SECTIONS.values()):
         lines += ["", f"[{section}]"]
@@ -537,14 +624,13 @@ def write_fit_toml(result: FitResult, start: VehicleParams, path: str | Path) ->
             if sec != section:
                 continue
             p = result.parameters.get(key)
-            tag = (f"  # [FITTED] 95 % interval {p['ci'][0]:.6g} … {p['ci'][1]:.6g} (start {p['start']:.6g})"
-                   if p and p["fitted"] else "")
+            tag = (f"  # [FITTED] {_ci_text(p, '.6g')} (start {p['start']:.6g})" if p and p["fitted"] else "")
             lines.append(f"{key} = {_toml_value(vals[key])}{tag}")
     exc = result.excitation
     lines += ["", "[excitation]"]
     for key, v in exc.as_dict().items():
         p = result.parameters.get(key)
-        tag = f"  # [FITTED] 95 % interval {p['ci'][0]:.6g} … {p['ci'][1]:.6g}" if p and p["fitted"] else ""
+        tag = f"  # [FITTED] {_ci_text(p, '.6g')}" if p and p["fitted"] else ""
         lines.append(f"{key} = {_toml_value(v)}{tag}")
     text = "\n".join(lines) + "\n"
     tmp = path.with_name(path.name + ".tmp")
@@ -628,7 +714,8 @@ def fit_report(model_params: str | Path | None, freqs: np.ndarray, bin_speeds_km
                          _overlay(start, start_exc, f"{start_name} (start)", freqs, bin_speeds_kmh, band_hz, rng, corners, noise)))
     rows = []
     for name, p in (prov.get("parameters") or {}).items():
-        ci = f"{p['ci'][0]:.5g} … {p['ci'][1]:.5g}" if p.get("fitted") else "kept at start (not constrained)"
+        ci = (f"{p['ci'][0]:.5g} … {p['ci'][1]:.5g}" if p.get("ci") else "none: poor fit") if p.get("fitted") \
+            else "kept at start (not constrained)"
         rows.append([name, f"{p.get('start', float('nan')):.5g}", f"{p.get('value', float('nan')):.5g}", ci,
                      "yes" if p.get("fitted") else "no"])
     note = (f"fitted {prov.get('fitted_at', '?')} from {len(prov.get('sessions', []))} session(s) "

@@ -127,7 +127,8 @@ def test_cli_json_and_exit_codes(one_fit, carbody, env, tmp_path):
                        capture_output=True, text=True, env=env, timeout=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert set(out) == {"schema_version", "parameters", "residual", "unidentifiable", "sessions"} and out["schema_version"] == 1
+    assert set(out) == {"schema_version", "parameters", "residual", "noise_floor", "poor_fit", "unidentifiable", "sessions"}
+    assert out["schema_version"] == 1 and out["poor_fit"] is False and 0 < out["noise_floor"] < out["residual"] * 1.25
     assert set(out["parameters"]) == {"EI", "k_zc"}
     for p in out["parameters"].values():
         assert set(p) == {"value", "ci", "start", "fitted"} and p["ci"][0] <= p["value"] <= p["ci"][1]
@@ -136,6 +137,55 @@ def test_cli_json_and_exit_codes(one_fit, carbody, env, tmp_path):
     assert bad.returncode == 2 and "cannot fit 'stiffness'" in bad.stderr and "Traceback" not in bad.stderr
     missing = subprocess.run([*carbody, "model", "fit", str(tmp_path / "nothing")], capture_output=True, text=True, env=env)
     assert missing.returncode == 2 and "no such session" in missing.stderr
+
+
+@pytest.mark.slow
+def test_fit_from_the_published_reference_values_reaches_the_truths_minimum(one_fit):
+    """Issue 22 item 6: the fitted parameters started at the reference set's values (k_zc there is
+    0.39× this run's truth, c_zc 0.43×, EI 0.82×), the unfitted ones as simulated: the same
+    minimum as started at the truth (0.5 % on every value), intervals covering the truth, the
+    residual at the noise floor. Inputs: the truth set (unfitted values), the reference set's
+    values of the fitted five; everything else is read from the recording."""
+    _, _, truths, rec, tmp = one_fit
+    truth_set = tmp / "truth1.toml"
+    at_truth, _ = fit_sessions([rec], params=truth_set, names=FITTED)
+    far, _ = fit_sessions([rec], params=truth_set, names=FITTED, start_from="reference")
+    assert far.parameters["k_zc"]["start"] / truths["k_zc"] < 0.5  # really far
+    for n in FITTED:
+        assert far.parameters[n]["value"] == pytest.approx(at_truth.parameters[n]["value"], rel=5e-3), n
+    covered = sum(far.parameters[n]["ci"][0] <= truths[n] <= far.parameters[n]["ci"][1] for n in FITTED)
+    assert covered >= 4, far.parameters
+    assert far.quality["poor_fit"] is False and far.quality["ratio"] < 1.1, far.quality
+
+
+@pytest.mark.slow
+def test_a_fit_whose_unfitted_parameters_cannot_explain_the_data_says_so(one_fit):
+    """The whole reference set as start (its masses, primary suspension and geometry unfitted): the
+    residual is far above the noise floor (1.8× measured), so no intervals are reported."""
+    _, _, _, rec, _ = one_fit
+    poor, _ = fit_sessions([rec], params="reference", names=FITTED)
+    assert poor.quality["poor_fit"] is True and poor.quality["ratio"] > 1.5, poor.quality
+    assert "noise floor" in poor.quality["note"]
+    assert all(p["ci"] is None for p in poor.parameters.values() if p["fitted"])
+    assert poor.to_json()["poor_fit"] is True
+
+
+def test_noise_floor_is_the_log_periodograms_spread():
+    """ln of an average of n two-dof periodogram values has the spread √ψ′(n): the floor, checked
+    against a χ² draw (4 × 10⁵ values: 1 % of the r.m.s. is 10 standard errors)."""
+    from scipy.special import digamma
+    from processing.model.fit import BinData, _Forward, noise_floor
+    from processing.model.params import load_params as lp
+
+    rng = np.random.default_rng(0)
+    n = 6
+    x = rng.chisquare(2, size=(400_000, n)).mean(axis=1) / 2
+    spread = np.std(np.log(x) - (digamma(n) - np.log(n)))
+    f = np.arange(0, 20, 0.05)
+    bins = [BinData(0, 10, np.ones_like(f), np.full(n, 50.0))]
+    fwd = _Forward(lp("series_21_76"), "flexible", "A", bins, f, (0.7, 16.0), 20.0, 0.0, (), load_excitation("series_21_76"),
+                   ("EI",))
+    assert noise_floor(fwd) == pytest.approx(spread, rel=0.01)
 
 
 def test_a_narrow_session_keeps_what_it_cannot_constrain(tmp_path):
