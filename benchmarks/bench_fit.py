@@ -3,7 +3,9 @@
 A 3-hour SIMULATED session (the realistic simulated train, series_21_76 with EI and k_zc off
 by +15 % / −12 %, c_zc +20 %, track level 1.2; București Nord → Constanța and back, 2 kS/s)
 is recorded once with --fast, analysed, and fitted: 5 parameters (EI, k_zc, c_zc,
-zeta_structural, track_level) and 6 (+ c_zb). Target: a fit of 4–6 parameters to a 3-h
+zeta_structural, track_level) and 6 (+ c_zb); the 5 again started at the published reference
+set's values (unfitted as simulated), and from the whole reference set (a poor fit: residual
+above the noise floor, so up to three restarts — the cost of the check). Target: a fit of 4–6 parameters to a 3-h
 session < 60 s on one core. Reported: recording, analysis and fit times (process CPU and
 wall), the fit's forward-model evaluations, the recovered values.
 
@@ -79,17 +81,25 @@ def main() -> None:
         bins, f, corners, seg = bins_from_analyses([a])
         start = load_params("series_21_76")
         exc = load_excitation("series_21_76")
-        for names in (("EI", "k_zc", "c_zc", "zeta_structural", "track_level"),
-                      ("EI", "k_zc", "c_zc", "zeta_structural", "track_level", "c_zb")):
+        five = ("EI", "k_zc", "c_zc", "zeta_structural", "track_level")
+        ref, ref_exc = load_params("reference"), load_excitation("reference")
+        cases = [("series_21_76 start", five, start, exc), ("series_21_76 start", five + ("c_zb",), start, exc),
+                 ("reference values start", five, start.replace(**{n: getattr(ref, n) for n in five if n != "track_level"}),
+                  dataclasses.replace(exc, track_level=ref_exc.track_level)),
+                 ("whole reference set (poor fit)", five, ref, ref_exc)]
+        for label, names, st, ex in cases:
             c0, w0 = time.process_time(), time.perf_counter()
-            r = fit_bins(bins, f, start=start, names=names, excitation=exc, corners_hz=corners, segment_s=seg)
+            r = fit_bins(bins, f, start=st, names=names, excitation=ex, corners_hz=corners, segment_s=seg)
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-            print(f"fit of {len(names)} parameters to {len(bins)} bins: {cpu:.1f} s CPU, {wall:.1f} s wall, "
-                  f"{r.nfev} evaluations (+ Jacobians), residual {r.residual:.3f} (target < 60 s)")
+            q = r.quality
+            print(f"fit of {len(names)} parameters to {len(bins)} bins, {label}: {cpu:.1f} s CPU, {wall:.1f} s wall, "
+                  f"{r.nfev} evaluations (+ Jacobians), residual {r.residual:.3f}, noise floor {q['noise_floor']:.3f} "
+                  f"(ratio {q['ratio']:.2f}, {q['starts']} start(s), poor_fit {q['poor_fit']}) (target < 60 s)")
             for n, p in r.parameters.items():
                 truth = LEVEL if n == "track_level" else getattr(start, n) * TRUTH.get(n, 1.0)
+                ci = f"[{p['ci'][0]:.5g}, {p['ci'][1]:.5g}]" if p["ci"] else "none"
                 print(f"  {n:16s} {p['value']:.5g} (truth {truth:.5g}, {p['value'] / truth - 1:+.3f}) "
-                      f"95 % [{p['ci'][0]:.5g}, {p['ci'][1]:.5g}] fitted={p['fitted']}")
+                      f"95 % {ci} fitted={p['fitted']}")
 
 
 if __name__ == "__main__":
