@@ -89,8 +89,11 @@ def mac(u, v) -> float:
 def measured_shape(G: np.ndarray) -> tuple[np.ndarray, float]:
     """The first singular vector of one Hermitian cross-spectral matrix (n × n), rotated so that
     its largest component is real and positive, and the share of the trace its singular value
-    carries."""
-    w, V = np.linalg.eigh(np.asarray(G, complex))
+    carries (a matrix that is not finite, e.g. a dead channel's NaN: no shape, share 0)."""
+    G = np.asarray(G, complex)
+    if not np.all(np.isfinite(G)):
+        return np.zeros(G.shape[0], complex), 0.0
+    w, V = np.linalg.eigh(G)
     u = V[:, -1]
     k = int(np.argmax(np.abs(u)))
     u = u * np.exp(-1j * np.angle(u[k]))

@@ -105,6 +105,13 @@ def test_symmetric_or_single_positions_leave_naming_to_the_bands():
         naming.name_by_shape([np.eye(2)], [-BOGIE_X_M, BOGIE_X_M], L_M)
 
 
+def test_noise_or_a_dead_channel_names_nothing():
+    """Equal independent noise on both channels (no mode dominates) and a NaN matrix: not named."""
+    bad = np.full((2, 2), np.nan, complex)
+    out = naming.name_by_shape([np.eye(2) * 1e-6, bad], [0.0, BOGIE_X_M], L_M, [3.0, 4.0])
+    assert [(o.name, o.reason) for o in out] == [(None, "shape_undetermined")] * 2
+
+
 @pytest.fixture(scope="module")
 def beam_run(tmp_path_factory, record_fast, simulated_config):
     """10 recorded minutes of the independent generator, mid-carbody and above the leading bogie."""
