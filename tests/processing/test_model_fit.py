@@ -156,6 +156,21 @@ def test_fit_from_the_published_reference_values_reaches_the_truths_minimum(one_
     covered = sum(far.parameters[n]["ci"][0] <= truths[n] <= far.parameters[n]["ci"][1] for n in FITTED)
     assert covered >= 4, far.parameters
     assert far.quality["poor_fit"] is False and far.quality["ratio"] < 1.1, far.quality
+    # and from a corner of the factor-2 box around the truth (×2, ÷2 alternating; track level ×2)
+    from logger.reader import Recording
+    from processing.analysis.session import AnalysisConfig, analyse
+    from processing.model.fit import bins_from_analyses, fit_bins
+
+    a = analyse(Recording(rec), AnalysisConfig(df_hz=0.05))
+    bins, f, corners, seg = bins_from_analyses([a])
+    factor = dict(zip(FITTED, (2.0, 0.5, 2.0, 0.5, 2.0)))
+    truth = load_params(truth_set)
+    box = fit_bins(bins, f, start=truth.replace(**{n: truths[n] * factor[n] for n in FITTED if n != "track_level"}),
+                   names=FITTED, excitation=dataclasses.replace(load_excitation("series_21_76"),
+                                                                track_level=truths["track_level"] * 2.0),
+                   corners_hz=corners, segment_s=seg, sequence_s=a.config.sequence_s)
+    for n in FITTED:
+        assert box.parameters[n]["value"] == pytest.approx(at_truth.parameters[n]["value"], rel=5e-3), n
 
 
 @pytest.mark.slow
