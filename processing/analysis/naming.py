@@ -150,3 +150,44 @@ def name_by_shape(spectral_matrices, x_m, length_m: float, frequencies_hz=None) 
                     s = out[i]
                     out[i] = ShapeName(None, "shape_duplicate", s.mac, s.shape, s.dominance)
     return out
+
+
+#: A pooled candidate takes a name from the sessions' shape-named modes within this fraction of
+#: their median frequency (the tracking window's cap, processing.analysis.modal.window_hz).
+POOLED_NAME_TOLERANCE = 0.06
+
+
+def name_pooled(frequencies_hz, session_modes) -> tuple[list[str | None], str] | None:
+    """Names for the candidates of a pooled identification (several sessions' PSDs of one
+    channel, where no shape can be measured) from the sessions' own shape naming:
+    ``session_modes`` are the sessions' mode rows (``name``, ``frequency_hz``, ``identified``,
+    ``naming``); a candidate takes the shape-named mode whose median frequency over the sessions
+    is nearest, within :data:`POOLED_NAME_TOLERANCE`; two candidates on one name: the nearer keeps
+    it; no match: None. Returns None when no session named its modes by shape (the bands decide)."""
+    named: dict[str, list[float]] = {}
+    for m in session_modes:
+        if m.get("identified") and m.get("name") in ("bounce", "bending") and m.get("frequency_hz") is not None \
+                and str(m.get("naming", "")).startswith("shape along the carbody"):
+            named.setdefault(m["name"], []).append(float(m["frequency_hz"]))
+    if not named:
+        return None
+    med = {k: float(np.median(v)) for k, v in named.items()}
+    out: list[str | None] = []
+    dist: list[float] = []
+    for fr in frequencies_hz:
+        if fr is None:
+            out.append(None)
+            dist.append(math.inf)
+            continue
+        k = min(med, key=lambda n: abs(med[n] - fr) / med[n])
+        d = abs(med[k] - fr) / med[k]
+        out.append(k if d <= POOLED_NAME_TOLERANCE else None)
+        dist.append(d)
+    for k in med:
+        claim = [i for i, n in enumerate(out) if n == k]
+        for i in sorted(claim, key=lambda i: dist[i])[1:]:
+            out[i] = None
+    sessions = {m.get("session_id") for m in session_modes if str(m.get("naming", "")).startswith("shape along the carbody")}
+    how = (f"the sessions' shape naming ({len(sessions)} session(s) named by shape: "
+           + ", ".join(f"{k} median {v:.3f} Hz" for k, v in sorted(med.items())) + f"; within {POOLED_NAME_TOLERANCE:.0%})")
+    return out, how

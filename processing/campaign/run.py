@@ -685,6 +685,29 @@ def pooled_method(direction: str, sessions: int, sequences: int, segments_per_ps
             f"identification used, not its long segments; directions pooled apart")
 
 
+def _name_pooled(modes, session_modes: list[dict]) -> None:
+    """Where the sessions named their modes by shape (two or more channels), the pooled
+    candidates take those names by frequency (:func:`processing.analysis.naming.name_pooled`),
+    whatever the bands; a candidate near no shape-named mode is not identified (``shape_unmatched``)."""
+    from processing.analysis import naming
+
+    ident = [m for m in modes if m.identified]
+    got = naming.name_pooled([m.frequency_hz for m in ident], session_modes)
+    if got is None:
+        return
+    names, how = got
+    for m, nm in zip(ident, names):
+        if nm is None:
+            m.name, m.identified, m.reason = "unnamed", False, "shape_unmatched"
+        else:
+            m.name = nm
+    rest = [n for n in ("bounce", "bending") if n not in {m.name for m in modes if m.identified}]
+    for m in modes:
+        m.naming = how
+        if not m.identified and m.name in ("bounce", "bending"):
+            m.name = rest.pop(0) if rest else "unnamed"
+
+
 def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
     """Modal identification over the campaign, per direction of travel (a mode that differs
     between directions is two populations, not one wide peak): the session modal identification
@@ -714,6 +737,7 @@ def pooled_modes(results: list[dict], cfg: AnalysisConfig) -> list[dict]:
                                      min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels,
                                      segments_per_psd=segments)
         method = pooled_method(direction, len(group), len(stack), segments, cfg.sequence_s)
+        _name_pooled(modes, [m for r in group for m in r.get("modes") or []])
         out.extend({**m.to_json(), "method": method, "direction": direction, "sessions": len(group)} for m in modes)
     return json_finite(out)
 
