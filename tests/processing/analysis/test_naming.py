@@ -137,3 +137,15 @@ def test_two_channel_session_keeps_names_when_bands_are_swapped(beam_run):
         assert abs(named["bounce"].frequency_hz - 1.75) < 0.1 and abs(named["bending"].frequency_hz - 8.45) < 0.1
         assert named["bounce"].naming.startswith("shape along the carbody")
     assert [m.name for m in b.modes] == ["bending", "bounce"]  # found in the swapped bands, named by shape
+
+
+def test_three_channels_both_ends_and_mid():
+    """Channels above both bogies and mid-carbody: bounce, bending named; pitch (antiphase between
+    the ends, nothing at the centre) named neither."""
+    pts = [-BOGIE_X_M, 0.0, BOGIE_X_M]
+    sh = shapes(pts)
+    wave = TwoModeBeam(200.0, pts, [(1.75, 0.10, 1.0, sh["bounce"]), (8.45, 0.02, 0.3, sh["bending"]),
+                                    (2.6, 0.08, 1.0, sh["pitch"])], seed=4)
+    out = naming.name_by_shape(_csd_at(wave, [2.6, 8.45, 1.75], 300.0), pts, L_M, [2.6, 8.45, 1.75])
+    assert [(o.name, o.reason) for o in out] == [(None, "shape_unmatched"), ("bending", None), ("bounce", None)]
+    assert out[0].mac["pitch"] > 0.95
