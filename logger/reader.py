@@ -19,7 +19,7 @@ from typing import Iterator, Mapping
 
 import numpy as np
 import zstandard
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, ChunkIndex, Footer, Message, MessageIndex, Metadata
 from mcap.stream_reader import StreamReader
@@ -156,7 +156,7 @@ def _check_file(p: Path) -> None:
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
-_OP_CHANNEL, _OP_MESSAGE = 0x04, 0x05
+_OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x04, 0x05, 0x07
 
 
 def _chunk_bytes(chunk: Chunk) -> bytes:
@@ -206,6 +206,29 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
         # schemas and unknown records: skipped by their length
 
 
+class _StreamReader(StreamReader):
+    """mcap's streaming reader with one record parsed in bulk: a message index's entries (16
+    bytes each, a timestamp and an offset) are unpacked in one ``struct.iter_unpack`` instead of
+    two Python reads per entry (mcap ``MessageIndex.read``), which cost about as much as the rest
+    of a read together. Same records, same errors: the entries' bytes are read at once, as many
+    whole entries as the stated length covers (mcap reads entries until it has passed it); fewer
+    bytes than that raise ``EndOfFile`` or ``struct.error`` as mcap's reader would."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode != _OP_MESSAGE_INDEX:
+            return super()._read_record(opcode, length)
+        stream = self._stream
+        channel_id = stream.read2()
+        records_length = stream.read4()
+        want = -(-records_length // 16) * 16
+        data = stream.read(want) if want else b""
+        if want and not data:
+            raise EndOfFile()
+        if len(data) != want:
+            raise struct.error(f"message index runs past the end of the file ({len(data)} of {want} bytes)")
+        return MessageIndex(channel_id, list(struct.iter_unpack("<QQ", data)))
+
+
 def _summary(f, size: int) -> Summary | None:
     """The part's summary section (chunk, metadata and attachment indexes, channels), or None:
     a part cut short has none, and a damaged summary is not used (the data section is read on
@@ -223,7 +246,7 @@ def _summary(f, size: int) -> Summary | None:
 def _record_at(f, offset: int, size: int):
     """The one top-level record at ``offset`` (used only through the summary's indexes)."""
     f.seek(offset)
-    return next(iter(StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=size).records))
+    return next(iter(_StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=size).records))
 
 
 def _index_counts(f, size: int, ci: ChunkIndex) -> dict[int, int]:
@@ -268,7 +291,7 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
         damaged: ChunkDamage | None = None  # the chunk just skipped (its message indexes follow)
         pos, skip_magic = 0, False
         while True:
-            reader = StreamReader(f, skip_magic=skip_magic, emit_chunks=True, record_size_limit=size)
+            reader = _StreamReader(f, skip_magic=skip_magic, emit_chunks=True, record_size_limit=size)
             start = pos
             try:
                 for rec in reader.records:
