@@ -131,6 +131,12 @@ def unpack_samples(data: bytes) -> np.ndarray:
     return np.frombuffer(data, dtype="<f4")
 
 
+def unpack_samples_many(payloads: list[bytes]) -> np.ndarray:
+    """The samples of consecutive blocks of one channel (their ``AccelBlock.samples`` fields, in
+    order), concatenated: one decode for many blocks (logger.reader's bulk channel path)."""
+    return np.frombuffer(b"".join(payloads), dtype="<f4")
+
+
 def encode_accel_block(
     *,
     first_sample_time_ns: int,

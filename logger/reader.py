@@ -99,6 +99,61 @@ class BlockRecord:
 
 
 @dataclass(frozen=True)
+class ChannelRun:
+    """Consecutive blocks of one channel read from one chunk, contiguous in sample index and at
+    one rate, their samples decoded together (:func:`logger.format.unpack_samples_many`): the
+    bulk form of :class:`BlockRecord` (no object per block). Block k starts at
+    ``samples[block_offsets[k]]``, its first sample taken at ``block_times_ns[k]``."""
+
+    channel: str
+    first_sample_index: int
+    sample_rate_hz: float
+    samples: np.ndarray  # float32 m/s², read-only
+    block_offsets: np.ndarray  # int64
+    block_times_ns: np.ndarray  # int64
+
+    def time_ns(self, pos: int) -> int:
+        """Host time of ``samples[pos]``: its block's first-sample time + its offset in the
+        block at the rate (as :class:`BlockRecord` readers compute it)."""
+        k = int(np.searchsorted(self.block_offsets, pos, side="right")) - 1
+        return int(self.block_times_ns[k]) + int(round((pos - int(self.block_offsets[k])) * 1e9 / self.sample_rate_hz))
+
+
+def _runs(channel: str, payloads: list[bytes]) -> Iterator[ChannelRun]:
+    """The runs of one chunk's blocks of one channel (a discontinuity in sample index or a
+    change of rate starts a new run)."""
+    parse = fmt.AccelBlock.FromString
+    group: list = []
+    end = None
+    for data in payloads:
+        m = parse(data)
+        n = m.sample_count or len(m.samples) // 4
+        if group and (m.first_sample_index != end or m.sample_rate_hz != group[0][0].sample_rate_hz):
+            yield from _run(channel, group)
+            group = []
+        group.append((m, n))
+        end = m.first_sample_index + n
+    if group:
+        yield from _run(channel, group)
+
+
+def _run(channel: str, group: list) -> Iterator[ChannelRun]:
+    x = fmt.unpack_samples_many([m.samples for m, _ in group])
+    counts = [n for _, n in group]
+    if len(x) != sum(counts):  # a block whose sample_count does not match its samples: one run each
+        for m, _ in group:
+            xi = fmt.unpack_samples_many([m.samples])
+            yield ChannelRun(channel, m.first_sample_index, m.sample_rate_hz, xi, np.zeros(1, np.int64),
+                             np.array([m.first_sample_time_ns], np.int64))
+        return
+    m0 = group[0][0]
+    offsets = np.zeros(len(group), np.int64)
+    np.cumsum(counts[:-1], out=offsets[1:])
+    yield ChannelRun(channel, m0.first_sample_index, m0.sample_rate_hz, x, offsets,
+                     np.array([m.first_sample_time_ns for m, _ in group], np.int64))
+
+
+@dataclass(frozen=True)
 class FixRecord:
     log_time_ns: int
     gps_time_ns: int
@@ -177,10 +232,11 @@ def _chunk_bytes(chunk: Chunk) -> bytes:
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None,
-                    known: Mapping[int, str] | None = None):
+                    known: Mapping[int, str] | None = None, raw: bool = False):
     """Parse a chunk's records directly (mcap's record objects cost most of a read otherwise):
     channels are noted, messages counted, and only those on ``topics`` are built. ``known``:
-    the summary's channels, for a channel whose record was in a chunk that could not be read."""
+    the summary's channels, for a channel whose record was in a chunk that could not be read.
+    ``raw``: (topic, payload bytes) instead of (topic, mcap Message)."""
     pos, n = 0, len(data)
     header, message = _RECORD_HEADER, _MESSAGE_HEADER
     while pos < n:
@@ -197,8 +253,11 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
                 continue
             counts[topic] = counts.get(topic, 0) + 1
             if topics is None or topic in topics:
-                yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
-                                     data=data[body + message.size:pos])
+                if raw:
+                    yield topic, data[body + message.size:pos]
+                else:
+                    yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                         data=data[body + message.size:pos])
         elif op == _OP_CHANNEL:
             cid, _schema = struct.unpack_from("<HH", data, body)
             (size,) = struct.unpack_from("<I", data, body + 4)
@@ -268,7 +327,16 @@ _STREAM_ERRORS = (McapError, struct.error, EOFError, ValueError, UnicodeDecodeEr
 
 def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
     """Yield (topic, message) of any MCAP file in file order; fills ``info`` (metadata,
-    attachments, counts, integrity, damage) as it goes.
+    attachments, counts, integrity, damage) as it goes (:func:`read_batches`, message by message)."""
+    for batch in read_batches(path, info, topics=topics):
+        yield from batch
+
+
+def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
+                 raw: bool = False) -> Iterator[list]:
+    """The messages of any MCAP file in file order, a chunk's at a time: a list of (topic,
+    message) per chunk (one per message outside chunks); ``raw``: (topic, payload bytes), no
+    message objects. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
 
     Top-level records come from mcap's streaming reader (which yields a chunk only when it is
     complete: what makes a cut part recoverable); the records inside chunks are parsed here, a
@@ -306,7 +374,7 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
                             raise McapError(f"a chunk at offset {start} that the chunk index does not know")
                         try:
                             new: dict[str, int] = {}
-                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known))
+                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known, raw))
                         except _STREAM_ERRORS as exc:
                             ci = indexed.get(start)
                             damaged = ChunkDamage(path, start, _reason(exc),
@@ -317,14 +385,15 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
                             continue
                         for t, c in new.items():
                             counts[t] = counts.get(t, 0) + c
-                        yield from got
+                        if got:
+                            yield got
                     elif isinstance(rec, Message):
                         topic = channels.get(rec.channel_id) or known.get(rec.channel_id)
                         if topic is None:
                             continue
                         counts[topic] = counts.get(topic, 0) + 1
                         if topics is None or topic in topics:
-                            yield topic, rec
+                            yield [(topic, rec.data if raw else rec)]
                     elif isinstance(rec, Channel):
                         channels[rec.id] = rec.topic
                     elif isinstance(rec, Metadata):
@@ -411,13 +480,20 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
     """:func:`read_messages` of a carbody part; raises RecordingError if it is not one, or if it
     was written in a newer major format version (checked as soon as its session record is read,
     before any of its messages is given out)."""
+    for batch in iter_part_batches(path, info, topics=topics):
+        yield from batch
+
+
+def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
+                      raw: bool = False) -> Iterator[list]:
+    """:func:`read_batches` of a carbody part, checked as :func:`iter_part` is."""
     info = info if info is not None else PartInfo(path)
     checked = False
 
     def session() -> dict[str, str] | None:
         return info.metadata.get(fmt.META_SESSION) or info.untrusted.get(fmt.META_SESSION)
 
-    for item in read_messages(path, info, topics=topics):
+    for item in read_batches(path, info, topics=topics, raw=raw):
         if not checked and session() is not None:
             fmt.check_format_version(session().get("format_version", "1"), str(path))
             checked = True
@@ -700,6 +776,15 @@ class Recording:
         for p in self.parts:
             for t, msg in iter_part(p.path, PartInfo(p.path), topics={topic}):
                 yield decode_block(t, msg)
+
+    def channel_runs(self, channel: str) -> Iterator[ChannelRun]:
+        """The samples of one channel in sample order, across parts, in bulk: a
+        :class:`ChannelRun` per chunk (more where the blocks of a chunk are not contiguous).
+        The same samples, indices and times as :meth:`blocks`, without an object per block."""
+        topic = fmt.accel_topic(channel)
+        for p in self.parts:
+            for batch in iter_part_batches(p.path, PartInfo(p.path), topics={topic}, raw=True):
+                yield from _runs(channel, [d for _, d in batch])
 
     def gaps(self) -> list[EventRecord]:
         return [e for e in self.events if e.kind == "GAP"]

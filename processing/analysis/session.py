@@ -339,33 +339,44 @@ def iso_utc(t_ns: int) -> str:
 
 def sequence_spans(recording: Recording, channel: str, n_seq: int, progress: Callable[[int], None] | None = None):
     """Yield (start_index, start_time_ns, rate, samples, closed_by_gap) of contiguous runs of
-    at most n_seq samples; a discontinuity in sample indices (gap) ends the run in progress."""
+    at most n_seq samples; a discontinuity in sample indices (gap) ends the run in progress.
+    Reads the channel in bulk (:meth:`logger.reader.Recording.channel_runs`: a chunk's blocks
+    at a time); a sequence's start time is that of the block holding its first sample plus its
+    offset in the block, as block by block. ``progress(blocks read)`` about every 500 blocks."""
     buf = np.empty(n_seq, dtype=np.float32)
     have = 0
     start_idx = start_t = None
     expected = None
     rate = 0.0
-    for nb, b in enumerate(recording.blocks(channel)):
-        if progress is not None and nb % 500 == 0:
+    nb = tick = 0
+    for run in recording.channel_runs(channel):
+        if progress is not None and nb >= tick:
             progress(nb)
-        rate = b.sample_rate_hz
-        if expected is not None and b.first_sample_index != expected and have:
+            tick = nb - nb % 500 + 500
+        nb += len(run.block_offsets)
+        rate = run.sample_rate_hz
+        if expected is not None and run.first_sample_index != expected and have:
             yield start_idx, start_t, rate, buf[:have].copy(), True
             have, start_idx = 0, None
-        x = b.samples
+        x = run.samples
         pos = 0
         while pos < len(x):
             if start_idx is None:
-                start_idx = b.first_sample_index + pos
-                start_t = b.first_sample_time_ns + int(round(pos * 1e9 / rate))
+                start_idx = run.first_sample_index + pos
+                start_t = run.time_ns(pos)
             take = min(n_seq - have, len(x) - pos)
+            if take == n_seq:  # a whole sequence inside the run: handed out as a view
+                yield start_idx, start_t, rate, x[pos:pos + n_seq], False
+                pos += take
+                start_idx = None
+                continue
             buf[have:have + take] = x[pos:pos + take]
             have += take
             pos += take
             if have == n_seq:
                 yield start_idx, start_t, rate, buf.copy(), False
                 have, start_idx = 0, None
-        expected = b.first_sample_index + len(x)
+        expected = run.first_sample_index + len(x)
     if have:
         yield start_idx, start_t, rate, buf[:have].copy(), False
 
