@@ -42,6 +42,14 @@ def sequence_spectrum(x, fs: float) -> tuple[np.ndarray, np.ndarray]:
     return np.arange(len(X)) * (fs / len(x)), X
 
 
+def sequence_spectrum_many(x, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sequence_spectrum` of every row of ``x`` (n_sequences × n samples): one batched
+    real FFT; row i of X is ``sequence_spectrum(x[i], fs)[1]``, to rounding."""
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    X = scipy.fft.rfft(x - x.mean(axis=1, keepdims=True), axis=1)
+    return np.arange(X.shape[1]) * (fs / x.shape[1]), X
+
+
 def band_rms(f, X, n: int, band_hz, power_correction=None) -> float:
     """r.m.s. of the sequence's content in ``band_hz`` (an ideal band-pass, by Parseval on its
     FFT ``X`` of ``n`` samples), divided by the chain's gain when ``power_correction`` is given."""

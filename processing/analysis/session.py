@@ -30,8 +30,9 @@ from logger.config import ChannelConfig
 from logger.reader import Recording
 
 from processing import AnalysisError
-from processing.analysis.comfort import ComfortZone, band_rms, n_mvz, running_rms, sequence_spectrum, sperling_wz, wb_weighted
-from processing.analysis.spectra import amplitude_spectrum, chain_power_gain, find_peak, welch_csd_matrix, welch_psd
+from processing.analysis.comfort import (ComfortZone, band_rms, n_mvz, running_rms, sequence_spectrum, sequence_spectrum_many,
+                                         sperling_wz, wb_weighted)
+from processing.analysis.spectra import amplitude_spectrum, chain_power_gain, find_peak, welch_csd_matrix, welch_psd, welch_psd_many
 from processing.speed import recording_speed
 
 log = logging.getLogger(__name__)
@@ -381,6 +382,49 @@ def sequence_spans(recording: Recording, channel: str, n_seq: int, progress: Cal
         yield start_idx, start_t, rate, buf[:have].copy(), False
 
 
+#: Samples per batch of sequences whose spectra are computed together: 6 sequences of 20 s at
+#: 2 kS/s (one at 25 kS/s). Measured (540 sequences of 20 s at 2 kS/s, one core): Welch + FFT
+#: 0.32 s one by one, 0.23 s in batches of 4–8, 0.33 s in batches of 52 (their intermediates,
+#: tens of MB, no longer stay in cache).
+SPECTRA_BATCH_SAMPLES = 1 << 18
+
+
+def spectra_batches(spans, rate: float, n_seq: int, nperseg: int, cfg: "AnalysisConfig", batch_samples: int = SPECTRA_BATCH_SAMPLES):
+    """The spans of :func:`sequence_spans`, each with (x64, welch, spectrum): its samples as
+    float64, its Welch PSD ``(f, psd)`` (:func:`welch_psd`) and its FFT ``(f, X)``
+    (:func:`sequence_spectrum`), computed for batches of full sequences at the session's rate
+    in one FFT each (:func:`welch_psd_many`, :func:`sequence_spectrum_many`); None for a span
+    outside a batch (short, or at another rate): its caller computes them on its own. Memory:
+    one batch of about ``batch_samples`` samples."""
+    size = max(1, batch_samples // max(n_seq, 1))
+    pending: list = []
+
+    def flush():
+        full = [i for i, sp in enumerate(pending) if len(sp[3]) == n_seq and sp[2] == rate]
+        rows: dict[int, int] = {i: j for j, i in enumerate(full)}
+        X = welch = spec = None
+        if full:
+            X = np.stack([pending[i][3] for i in full]).astype(np.float64)
+            if n_seq >= nperseg:
+                welch = welch_psd_many(X, rate, cfg.df_hz, cfg.psd_max_hz)
+            if n_seq >= 2:
+                spec = sequence_spectrum_many(X, rate)
+        for i, sp in enumerate(pending):
+            j = rows.get(i)
+            if j is None or X is None:
+                yield sp, None, None, None
+            else:
+                yield (sp, X[j], (welch[0], welch[1][j]) if welch is not None else None,
+                       (spec[0], spec[1][j]) if spec is not None else None)
+        pending.clear()
+
+    for sp in spans:
+        pending.append(sp)
+        if len(pending) >= size or len(sp[3]) < n_seq:  # a short span (gap, end): flush, keeps memory to one batch
+            yield from flush()
+    yield from flush()
+
+
 def _float_or_none(text) -> float | None:
     try:
         v = float(text)
@@ -496,7 +540,8 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
         top = max(fit_range(cfg.bounce_band_hz)[1], fit_range(cfg.bending_band_hz)[1]) + 1.0
         long_acc = LongSegments(rate, cfg.modal_segment_s, min(top, rate / 2))
     long_end = None  # sample index after the last sequence fed to the long segments
-    for start_idx, start_t, fs, x, by_gap in sequence_spans(recording, channel, n_seq, tick):
+    spans = sequence_spans(recording, channel, n_seq, tick)
+    for (start_idx, start_t, fs, x, by_gap), x64_batch, welch_batch, spec_batch in spectra_batches(spans, rate, n_seq, nperseg, cfg):
         flags = []
         duration = len(x) / fs
         if len(x) < n_seq:
@@ -525,7 +570,7 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
                 flags.append("speed_varying")
             if vmean < cfg.standstill_kmh:
                 flags.append("standstill")
-        x64 = x.astype(np.float64)
+        x64 = x64_batch if x64_batch is not None else x.astype(np.float64)
         peak = float(np.max(np.abs(x64))) if len(x) else 0.0
         if peak >= clip:
             flags.append("clipping")
@@ -539,7 +584,7 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
             bending_prominence_db=None, dominant=None, flags=flags, markers=inside)
         correction = (lambda f: chain_power_gain(f, chain.corners(), cfg.max_chain_correction)) if chain.applied else None
         if len(x) >= nperseg:
-            f, psd = welch_psd(x64, fs, cfg.df_hz, cfg.psd_max_hz)
+            f, psd = welch_batch if welch_batch is not None else welch_psd(x64, fs, cfg.df_hz, cfg.psd_max_hz)
             if freqs is None:
                 freqs = f
                 gain = correction(f) if correction else None
@@ -548,7 +593,7 @@ def analyse(recording: Recording, cfg: AnalysisConfig = AnalysisConfig(), *,
             _set_band_max(seq, f, psd, cfg)
             seq.sperling_wz = sperling_wz(f, psd)
         if len(x) >= 2:
-            spec = sequence_spectrum(x64, fs)
+            spec = spec_batch if spec_batch is not None else sequence_spectrum(x64, fs)
             seq.rms_band_ms2 = band_rms(*spec, len(x), cfg.rms_band_hz, correction)
             y, fy = wb_weighted(x64, fs, power_correction=correction, spectrum=spec)
             seq.rms_wb_ms2 = float(np.sqrt(np.mean(y * y)))

@@ -59,6 +59,28 @@ def welch_psd(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) ->
     return f[:keep], p
 
 
+def welch_psd_many(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`welch_psd` of every row of ``x`` (n_sequences × n samples) at once: one batched
+    real FFT of all the rows' segments. Row i of the result is what ``welch_psd(x[i], ...)``
+    gives, to rounding: the same operations on the same segments (tests/processing/analysis/
+    test_batched_spectra.py compares them)."""
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    nperseg = int(round(fs / df_hz))
+    if x.shape[1] < nperseg:
+        raise ValueError(f"{x.shape[1]} samples are fewer than one Welch segment ({nperseg} for Δf = {df_hz:g} Hz)")
+    step = nperseg - nperseg // 2
+    seg = np.lib.stride_tricks.sliding_window_view(x, nperseg, axis=1)[:, ::step]  # (rows, nseg, nperseg)
+    win, s2 = _hann(nperseg)
+    nfreq = nperseg // 2 + 1
+    f = np.arange(nfreq) * (fs / nperseg)
+    keep = nfreq if fmax_hz is None else int(np.searchsorted(f, fmax_hz, side="right"))
+    X = scipy.fft.rfft((seg - seg.mean(axis=2, keepdims=True)) * win, axis=2)[:, :, :keep]
+    p = np.mean(X.real**2 + X.imag**2, axis=1) / (fs * s2)
+    last = keep if (nperseg % 2 or keep < nfreq) else keep - 1
+    p[:, 1:last] *= 2.0
+    return f[:keep], p
+
+
 def welch_csd_matrix(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cross-spectral density matrix of the rows of ``x`` (n_channels × n samples), Welch
     exactly as :func:`welch_psd` (Hann, 50 % overlap, constant detrend): G[k, i, j] =
