@@ -12,6 +12,7 @@ import dataclasses
 import json
 import logging
 import struct
+import threading
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,10 +215,23 @@ _RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
 _OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x04, 0x05, 0x07
 
 
+_DCTX = threading.local()
+
+
+def _zstd() -> "zstandard.ZstdDecompressor":
+    """One decompression context per thread, reused (``zstandard.decompress`` makes one per
+    call: about a fifth of a chunk's decompression at the recorder's chunk size; a context is
+    not to be shared between threads)."""
+    d = getattr(_DCTX, "d", None)
+    if d is None:
+        d = _DCTX.d = zstandard.ZstdDecompressor()
+    return d
+
+
 def _chunk_bytes(chunk: Chunk) -> bytes:
     """A chunk's records, decompressed and checked against its CRC."""
     if chunk.compression == "zstd":
-        data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        data = _zstd().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     elif chunk.compression == "lz4":
         import lz4.frame
 
