@@ -70,6 +70,9 @@ class PartInfo:
     untrusted: dict[str, dict[str, str]] = field(default_factory=dict)
     #: chunks skipped because they could not be read (CRC, decompression, records)
     damage: list[ChunkDamage] = field(default_factory=list)
+    #: the part's summary section as read (None: none usable), kept so that a second reading
+    #: of the same part (Recording.channel_runs) need not parse it again
+    summary: Summary | None = field(default=None, repr=False, compare=False)
 
     @property
     def config(self) -> bytes:
@@ -124,34 +127,36 @@ def _runs(channel: str, payloads: list[bytes]) -> Iterator[ChannelRun]:
     """The runs of one chunk's blocks of one channel (a discontinuity in sample index or a
     change of rate starts a new run)."""
     parse = fmt.AccelBlock.FromString
-    group: list = []
-    end = None
+    blocks: list = []
+    counts: list[int] = []
+    end = rate = None
     for data in payloads:
         m = parse(data)
         n = m.sample_count or len(m.samples) // 4
-        if group and (m.first_sample_index != end or m.sample_rate_hz != group[0][0].sample_rate_hz):
-            yield from _run(channel, group)
-            group = []
-        group.append((m, n))
-        end = m.first_sample_index + n
-    if group:
-        yield from _run(channel, group)
+        if blocks and (m.first_sample_index != end or m.sample_rate_hz != rate):
+            yield from _run(channel, blocks, counts)
+            blocks, counts = [], []
+        blocks.append(m)
+        counts.append(n)
+        end, rate = m.first_sample_index + n, m.sample_rate_hz
+    if blocks:
+        yield from _run(channel, blocks, counts)
 
 
-def _run(channel: str, group: list) -> Iterator[ChannelRun]:
-    x = fmt.unpack_samples_many([m.samples for m, _ in group])
-    counts = [n for _, n in group]
+def _run(channel: str, blocks: list, counts: list[int]) -> Iterator[ChannelRun]:
+    x = fmt.unpack_samples_many([m.samples for m in blocks])
     if len(x) != sum(counts):  # a block whose sample_count does not match its samples: one run each
-        for m, _ in group:
+        for m in blocks:
             xi = fmt.unpack_samples_many([m.samples])
             yield ChannelRun(channel, m.first_sample_index, m.sample_rate_hz, xi, np.zeros(1, np.int64),
                              np.array([m.first_sample_time_ns], np.int64))
         return
-    m0 = group[0][0]
-    offsets = np.zeros(len(group), np.int64)
-    np.cumsum(counts[:-1], out=offsets[1:])
+    offsets = np.zeros(len(blocks), np.int64)
+    if len(blocks) > 1:
+        np.cumsum(counts[:-1], out=offsets[1:])
+    m0 = blocks[0]
     yield ChannelRun(channel, m0.first_sample_index, m0.sample_rate_hz, x, offsets,
-                     np.array([m.first_sample_time_ns for m, _ in group], np.int64))
+                     np.array([m.first_sample_time_ns for m in blocks], np.int64))
 
 
 @dataclass(frozen=True)
@@ -347,7 +352,7 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
 
 
 def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-                 raw: bool = False) -> Iterator[list]:
+                 raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
     """The messages of any MCAP file in file order, a chunk's at a time: a list of (topic,
     message) per chunk (one per message outside chunks); ``raw``: (topic, payload bytes), no
     message objects. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
@@ -366,7 +371,8 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
     complete = False
     size = path.stat().st_size
     with open(path, "rb") as f:
-        summary = _summary(f, size)
+        summary = summary if summary is not None else _summary(f, size)
+        info.summary = summary
         indexed = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
         starts = sorted(indexed)
         known: dict[int, str] = {cid: ch.topic for cid, ch in summary.channels.items()} if summary else {}
@@ -499,7 +505,7 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
 
 
 def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-                      raw: bool = False) -> Iterator[list]:
+                      raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
     """:func:`read_batches` of a carbody part, checked as :func:`iter_part` is."""
     info = info if info is not None else PartInfo(path)
     checked = False
@@ -507,7 +513,7 @@ def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[s
     def session() -> dict[str, str] | None:
         return info.metadata.get(fmt.META_SESSION) or info.untrusted.get(fmt.META_SESSION)
 
-    for item in read_batches(path, info, topics=topics, raw=raw):
+    for item in read_batches(path, info, topics=topics, raw=raw, summary=summary):
         if not checked and session() is not None:
             fmt.check_format_version(session().get("format_version", "1"), str(path))
             checked = True
@@ -797,7 +803,7 @@ class Recording:
         The same samples, indices and times as :meth:`blocks`, without an object per block."""
         topic = fmt.accel_topic(channel)
         for p in self.parts:
-            for batch in iter_part_batches(p.path, PartInfo(p.path), topics={topic}, raw=True):
+            for batch in iter_part_batches(p.path, PartInfo(p.path), topics={topic}, raw=True, summary=p.summary):
                 yield from _runs(channel, [d for _, d in batch])
 
     def gaps(self) -> list[EventRecord]:

@@ -404,7 +404,9 @@ def spectra_batches(spans, rate: float, n_seq: int, nperseg: int, cfg: "Analysis
         rows: dict[int, int] = {i: j for j, i in enumerate(full)}
         X = welch = spec = None
         if full:
-            X = np.stack([pending[i][3] for i in full]).astype(np.float64)
+            X = np.empty((len(full), n_seq))
+            for j, i in enumerate(full):
+                X[j] = pending[i][3]
             if n_seq >= nperseg:
                 welch = welch_psd_many(X, rate, cfg.df_hz, cfg.psd_max_hz)
             if n_seq >= 2:

@@ -74,7 +74,9 @@ def welch_psd_many(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = Non
     nfreq = nperseg // 2 + 1
     f = np.arange(nfreq) * (fs / nperseg)
     keep = nfreq if fmax_hz is None else int(np.searchsorted(f, fmax_hz, side="right"))
-    X = scipy.fft.rfft((seg - seg.mean(axis=2, keepdims=True)) * win, axis=2)[:, :, :keep]
+    d = seg - seg.mean(axis=2, keepdims=True)
+    d *= win
+    X = scipy.fft.rfft(d, axis=2)[:, :, :keep]
     p = np.mean(X.real**2 + X.imag**2, axis=1) / (fs * s2)
     last = keep if (nperseg % 2 or keep < nfreq) else keep - 1
     p[:, 1:last] *= 2.0
