@@ -11,7 +11,9 @@ and imports count), one core each (``OMP_NUM_THREADS=1``):
 - ``baseline``: benchmarks/baseline_analysis.py (decode every message, one array,
   ``scipy.signal.welch`` per sequence) in a fresh interpreter.
 
-Goals (issue 25): analyse ≤ 3 × the read floor and ≥ 1.5 × faster than the baseline.
+Goals (issue 25): analyse ≤ 3 × the read floor and ≥ 1.5 × faster than the baseline. Wall and
+CPU time (user + system of the child) are both printed: on a shared machine the wall time follows
+the load, the CPU time much less.
 Median of ``--runs`` runs of each, interleaved. ``--src DIR``: the carbody source tree the
 analyse and baseline processes import (default: this one), to time an older checkout on the
 same file.
@@ -52,12 +54,16 @@ print(len(baseline(sys.argv[1], float(sys.argv[2]))))
 """
 
 
-def timed(argv: list[str], src: Path) -> float:
+def timed(argv: list[str], src: Path) -> tuple[float, float]:
+    """(wall seconds, CPU seconds: user + system) of one child process."""
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
                PYTHONPATH=str(src))
+    before = os.times()
     t = time.perf_counter()
     subprocess.run(argv, env=env, cwd=str(src), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    after = os.times()
+    return wall, (after.children_user - before.children_user) + (after.children_system - before.children_system)
 
 
 def main() -> int:
@@ -78,18 +84,22 @@ def main() -> int:
         "analyse": [sys.executable, "-m", "processing.cli", "analyse", str(path)],
         "baseline": [sys.executable, "-c", BASELINE, str(path), str(args.rate), str(ROOT / "benchmarks")],
     }
-    times: dict[str, list[float]] = {k: [] for k in cases}
+    wall: dict[str, list[float]] = {k: [] for k in cases}
+    cpu: dict[str, list[float]] = {k: [] for k in cases}
     for _ in range(args.runs):
         for name, argv in cases.items():
-            times[name].append(timed(argv, src))
-    med = {k: statistics.median(v) for k, v in times.items()}
+            w, c = timed(argv, src)
+            wall[name].append(w)
+            cpu[name].append(c)
     print(f"bench_read_floor: {path.name} ({sum(p.stat().st_size for p in path.iterdir()) / 1e6:.0f} MB), src {src}; "
           f"nproc {os.cpu_count()}, load {' '.join(f'{v:.2f}' for v in os.getloadavg())}; median of {args.runs} "
-          f"(whole processes, wall time)")
-    for k, v in times.items():
-        print(f"  {k:10s} {med[k]:6.2f} s  (runs: {', '.join(f'{t:.2f}' for t in v)})")
-    print(f"  analyse / read floor = {med['analyse'] / med['read floor']:.2f} (goal <= 3); "
-          f"baseline / analyse = {med['baseline'] / med['analyse']:.2f} (goal >= 1.5)")
+          f"(whole processes; CPU = user + system, what the process would take on an idle core)")
+    for label, times in (("wall", wall), ("CPU", cpu)):
+        med = {k: statistics.median(v) for k, v in times.items()}
+        for k, v in times.items():
+            print(f"  {label:4s} {k:10s} {med[k]:6.2f} s  (runs: {', '.join(f'{t:.2f}' for t in v)})")
+        print(f"  {label:4s} analyse / read floor = {med['analyse'] / med['read floor']:.2f} (goal <= 3); "
+              f"baseline / analyse = {med['baseline'] / med['analyse']:.2f} (goal >= 1.5)")
     return 0
 
 
