@@ -21,7 +21,7 @@ import datetime as dt
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -389,7 +389,11 @@ def sequence_spans(recording: Recording, channel: str, n_seq: int, progress: Cal
 SPECTRA_BATCH_SAMPLES = 1 << 18
 
 
-def spectra_batches(spans, rate: float, n_seq: int, nperseg: int, cfg: "AnalysisConfig", batch_samples: int = SPECTRA_BATCH_SAMPLES):
+_Pair = tuple[np.ndarray, np.ndarray]
+
+
+def spectra_batches(spans, rate: float, n_seq: int, nperseg: int, cfg: "AnalysisConfig", batch_samples: int = SPECTRA_BATCH_SAMPLES
+                    ) -> Iterator[tuple[tuple, np.ndarray | None, _Pair | None, _Pair | None]]:
     """The spans of :func:`sequence_spans`, each with (x64, welch, spectrum): its samples as
     float64, its Welch PSD ``(f, psd)`` (:func:`welch_psd`) and its FFT ``(f, X)``
     (:func:`sequence_spectrum`), computed for batches of full sequences at the session's rate
