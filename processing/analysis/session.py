@@ -27,7 +27,7 @@ import numpy as np
 
 from logger import format as fmt
 from logger.config import ChannelConfig
-from logger.reader import Recording
+from logger.reader import ChannelRun, Recording
 
 from processing import AnalysisError
 from processing.analysis.comfort import (ComfortZone, band_rms, n_mvz, running_rms, sequence_spectrum, sequence_spectrum_many,
@@ -338,6 +338,21 @@ def iso_utc(t_ns: int) -> str:
     return dt.datetime.fromtimestamp(t_ns / 1e9, tz=dt.timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
+_NO_OFFSET = np.zeros(1, np.int64)
+
+
+def _channel_runs(recording, channel: str):
+    """The channel in bulk (:meth:`Recording.channel_runs`); a view of a recording that is not
+    a :class:`Recording` (the replay's, which sees the blocks as the analysis reads them) is read
+    through its ``blocks``, one run per block."""
+    if isinstance(recording, Recording):
+        yield from recording.channel_runs(channel)
+        return
+    for b in recording.blocks(channel):
+        yield ChannelRun(b.channel, b.first_sample_index, b.sample_rate_hz, b.samples, _NO_OFFSET,
+                         np.array([b.first_sample_time_ns], np.int64))
+
+
 def sequence_spans(recording: Recording, channel: str, n_seq: int, progress: Callable[[int], None] | None = None):
     """Yield (start_index, start_time_ns, rate, samples, closed_by_gap) of contiguous runs of
     at most n_seq samples; a discontinuity in sample indices (gap) ends the run in progress.
@@ -350,7 +365,7 @@ def sequence_spans(recording: Recording, channel: str, n_seq: int, progress: Cal
     expected = None
     rate = 0.0
     nb = tick = 0
-    for run in recording.channel_runs(channel):
+    for run in _channel_runs(recording, channel):
         if progress is not None and nb >= tick:
             progress(nb)
             tick = nb - nb % 500 + 500

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
+from scipy import signal
 
 #: Equivalent noise bandwidth of the Hann window in bins (B_e = 1.5 Δf; Harris 1978, "On the use of windows for harmonic analysis").
 HANN_ENBW_BINS = 1.5
@@ -28,8 +29,6 @@ _WINDOWS: dict[int, tuple[np.ndarray, float]] = {}
 def _hann(n: int) -> tuple[np.ndarray, float]:
     w = _WINDOWS.get(n)
     if w is None:
-        from scipy import signal  # here: importing scipy.signal costs about 0.4 s of start-up
-
         win = signal.get_window("hann", n)  # periodic Hann, as scipy.signal.welch uses
         w = _WINDOWS[n] = (win, float(np.sum(win * win)))
         if len(_WINDOWS) > 8:

@@ -80,3 +80,31 @@ def test_batched_spectra_equal_per_sequence_ones(short_run):
         assert s.rms_ms2 == float(np.sqrt(np.mean(row * row)))
     # the comparisons above are not between zeros
     assert max(float(np.max(s.psd)) for s in full) > 1e-6
+
+
+class _View:
+    """A recording seen through another object (as the replay's tee does): only ``blocks``."""
+
+    def __init__(self, rec):
+        self._rec = rec
+        self.blocks_read = 0
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+    def blocks(self, channel):
+        for b in self._rec.blocks(channel):
+            self.blocks_read += 1
+            yield b
+
+
+def test_a_recording_view_is_read_through_its_blocks(short_run):
+    """The replay hands the analysis a view whose ``blocks`` it tees: the analysis must read the
+    channel through it (else the replay reads the channel a second time), with the same result."""
+    rec = Recording(short_run)
+    view = _View(rec)
+    a, b = analyse(rec), analyse(view)  # type: ignore[arg-type]
+    assert view.blocks_read == rec.message_count(f"/accel/{a.channel}") > 900
+    assert [s.to_json() for s in b.sequences] == [s.to_json() for s in a.sequences]
+    for sa, sb in zip(a.sequences, b.sequences):
+        np.testing.assert_array_equal(sa.psd, sb.psd)
