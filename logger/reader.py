@@ -12,6 +12,7 @@ import dataclasses
 import json
 import logging
 import struct
+import threading
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Iterator, Mapping
 
 import numpy as np
 import zstandard
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, ChunkIndex, Footer, Message, MessageIndex, Metadata
 from mcap.stream_reader import StreamReader
@@ -69,6 +70,9 @@ class PartInfo:
     untrusted: dict[str, dict[str, str]] = field(default_factory=dict)
     #: chunks skipped because they could not be read (CRC, decompression, records)
     damage: list[ChunkDamage] = field(default_factory=list)
+    #: the part's summary section as read (None: none usable), kept so that a second reading
+    #: of the same part (Recording.channel_runs) need not parse it again
+    summary: Summary | None = field(default=None, repr=False, compare=False)
 
     @property
     def config(self) -> bytes:
@@ -96,6 +100,63 @@ class BlockRecord:
     speed_valid: bool
     speed_mps: float
     speed_age_s: float
+
+
+@dataclass(frozen=True)
+class ChannelRun:
+    """Consecutive blocks of one channel read from one chunk, contiguous in sample index and at
+    one rate, their samples decoded together (:func:`logger.format.unpack_samples_many`): the
+    bulk form of :class:`BlockRecord` (no object per block). Block k starts at
+    ``samples[block_offsets[k]]``, its first sample taken at ``block_times_ns[k]``."""
+
+    channel: str
+    first_sample_index: int
+    sample_rate_hz: float
+    samples: np.ndarray  # float32 m/s², read-only
+    block_offsets: np.ndarray  # int64
+    block_times_ns: np.ndarray  # int64
+
+    def time_ns(self, pos: int) -> int:
+        """Host time of ``samples[pos]``: its block's first-sample time + its offset in the
+        block at the rate (as :class:`BlockRecord` readers compute it)."""
+        k = int(np.searchsorted(self.block_offsets, pos, side="right")) - 1
+        return int(self.block_times_ns[k]) + int(round((pos - int(self.block_offsets[k])) * 1e9 / self.sample_rate_hz))
+
+
+def _runs(channel: str, payloads: list[bytes]) -> Iterator[ChannelRun]:
+    """The runs of one chunk's blocks of one channel (a discontinuity in sample index or a
+    change of rate starts a new run)."""
+    parse = fmt.AccelBlock.FromString
+    blocks: list = []
+    counts: list[int] = []
+    end = rate = None
+    for data in payloads:
+        m = parse(data)
+        n = m.sample_count or len(m.samples) // 4
+        if blocks and (m.first_sample_index != end or m.sample_rate_hz != rate):
+            yield from _run(channel, blocks, counts)
+            blocks, counts = [], []
+        blocks.append(m)
+        counts.append(n)
+        end, rate = m.first_sample_index + n, m.sample_rate_hz
+    if blocks:
+        yield from _run(channel, blocks, counts)
+
+
+def _run(channel: str, blocks: list, counts: list[int]) -> Iterator[ChannelRun]:
+    x = fmt.unpack_samples_many([m.samples for m in blocks])
+    if len(x) != sum(counts):  # a block whose sample_count does not match its samples: one run each
+        for m in blocks:
+            xi = fmt.unpack_samples_many([m.samples])
+            yield ChannelRun(channel, m.first_sample_index, m.sample_rate_hz, xi, np.zeros(1, np.int64),
+                             np.array([m.first_sample_time_ns], np.int64))
+        return
+    offsets = np.zeros(len(blocks), np.int64)
+    if len(blocks) > 1:
+        np.cumsum(counts[:-1], out=offsets[1:])
+    m0 = blocks[0]
+    yield ChannelRun(channel, m0.first_sample_index, m0.sample_rate_hz, x, offsets,
+                     np.array([m.first_sample_time_ns for m in blocks], np.int64))
 
 
 @dataclass(frozen=True)
@@ -156,13 +217,26 @@ def _check_file(p: Path) -> None:
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
-_OP_CHANNEL, _OP_MESSAGE = 0x04, 0x05
+_OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x04, 0x05, 0x07
+
+
+_DCTX = threading.local()
+
+
+def _zstd() -> "zstandard.ZstdDecompressor":
+    """One decompression context per thread, reused (``zstandard.decompress`` makes one per
+    call: about a fifth of a chunk's decompression at the recorder's chunk size; a context is
+    not to be shared between threads)."""
+    d = getattr(_DCTX, "d", None)
+    if d is None:
+        d = _DCTX.d = zstandard.ZstdDecompressor()
+    return d
 
 
 def _chunk_bytes(chunk: Chunk) -> bytes:
     """A chunk's records, decompressed and checked against its CRC."""
     if chunk.compression == "zstd":
-        data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        data = _zstd().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     elif chunk.compression == "lz4":
         import lz4.frame
 
@@ -177,10 +251,11 @@ def _chunk_bytes(chunk: Chunk) -> bytes:
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None,
-                    known: Mapping[int, str] | None = None):
+                    known: Mapping[int, str] | None = None, raw: bool = False):
     """Parse a chunk's records directly (mcap's record objects cost most of a read otherwise):
     channels are noted, messages counted, and only those on ``topics`` are built. ``known``:
-    the summary's channels, for a channel whose record was in a chunk that could not be read."""
+    the summary's channels, for a channel whose record was in a chunk that could not be read.
+    ``raw``: (topic, payload bytes) instead of (topic, mcap Message)."""
     pos, n = 0, len(data)
     header, message = _RECORD_HEADER, _MESSAGE_HEADER
     while pos < n:
@@ -197,13 +272,39 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
                 continue
             counts[topic] = counts.get(topic, 0) + 1
             if topics is None or topic in topics:
-                yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
-                                     data=data[body + message.size:pos])
+                if raw:
+                    yield topic, data[body + message.size:pos]
+                else:
+                    yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                         data=data[body + message.size:pos])
         elif op == _OP_CHANNEL:
             cid, _schema = struct.unpack_from("<HH", data, body)
             (size,) = struct.unpack_from("<I", data, body + 4)
             channels[cid] = data[body + 8:body + 8 + size].decode("utf-8")
         # schemas and unknown records: skipped by their length
+
+
+class _StreamReader(StreamReader):
+    """mcap's streaming reader with one record parsed in bulk: a message index's entries (16
+    bytes each, a timestamp and an offset) are unpacked in one ``struct.iter_unpack`` instead of
+    two Python reads per entry (mcap ``MessageIndex.read``), which cost about as much as the rest
+    of a read together. Same records, same errors: the entries' bytes are read at once, as many
+    whole entries as the stated length covers (mcap reads entries until it has passed it); fewer
+    bytes than that raise ``EndOfFile`` or ``struct.error`` as mcap's reader would."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode != _OP_MESSAGE_INDEX:
+            return super()._read_record(opcode, length)
+        stream = self._stream
+        channel_id = stream.read2()
+        records_length = stream.read4()
+        want = -(-records_length // 16) * 16
+        data = stream.read(want) if want else b""
+        if want and not data:
+            raise EndOfFile()
+        if len(data) != want:
+            raise struct.error(f"message index runs past the end of the file ({len(data)} of {want} bytes)")
+        return MessageIndex(channel_id, list(struct.iter_unpack("<QQ", data)))
 
 
 def _summary(f, size: int) -> Summary | None:
@@ -223,7 +324,7 @@ def _summary(f, size: int) -> Summary | None:
 def _record_at(f, offset: int, size: int):
     """The one top-level record at ``offset`` (used only through the summary's indexes)."""
     f.seek(offset)
-    return next(iter(StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=size).records))
+    return next(iter(_StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=size).records))
 
 
 def _index_counts(f, size: int, ci: ChunkIndex) -> dict[int, int]:
@@ -245,7 +346,16 @@ _STREAM_ERRORS = (McapError, struct.error, EOFError, ValueError, UnicodeDecodeEr
 
 def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None) -> Iterator[tuple[str, Message]]:
     """Yield (topic, message) of any MCAP file in file order; fills ``info`` (metadata,
-    attachments, counts, integrity, damage) as it goes.
+    attachments, counts, integrity, damage) as it goes (:func:`read_batches`, message by message)."""
+    for batch in read_batches(path, info, topics=topics):
+        yield from batch
+
+
+def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
+                 raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
+    """The messages of any MCAP file in file order, a chunk's at a time: a list of (topic,
+    message) per chunk (one per message outside chunks); ``raw``: (topic, payload bytes), no
+    message objects. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
 
     Top-level records come from mcap's streaming reader (which yields a chunk only when it is
     complete: what makes a cut part recoverable); the records inside chunks are parsed here, a
@@ -261,14 +371,15 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
     complete = False
     size = path.stat().st_size
     with open(path, "rb") as f:
-        summary = _summary(f, size)
+        summary = summary if summary is not None else _summary(f, size)
+        info.summary = summary
         indexed = {ci.chunk_start_offset: ci for ci in summary.chunk_indexes} if summary else {}
         starts = sorted(indexed)
         known: dict[int, str] = {cid: ch.topic for cid, ch in summary.channels.items()} if summary else {}
         damaged: ChunkDamage | None = None  # the chunk just skipped (its message indexes follow)
         pos, skip_magic = 0, False
         while True:
-            reader = StreamReader(f, skip_magic=skip_magic, emit_chunks=True, record_size_limit=size)
+            reader = _StreamReader(f, skip_magic=skip_magic, emit_chunks=True, record_size_limit=size)
             start = pos
             try:
                 for rec in reader.records:
@@ -283,7 +394,7 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
                             raise McapError(f"a chunk at offset {start} that the chunk index does not know")
                         try:
                             new: dict[str, int] = {}
-                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known))
+                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known, raw))
                         except _STREAM_ERRORS as exc:
                             ci = indexed.get(start)
                             damaged = ChunkDamage(path, start, _reason(exc),
@@ -294,14 +405,15 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
                             continue
                         for t, c in new.items():
                             counts[t] = counts.get(t, 0) + c
-                        yield from got
+                        if got:
+                            yield got
                     elif isinstance(rec, Message):
                         topic = channels.get(rec.channel_id) or known.get(rec.channel_id)
                         if topic is None:
                             continue
                         counts[topic] = counts.get(topic, 0) + 1
                         if topics is None or topic in topics:
-                            yield topic, rec
+                            yield [(topic, rec.data if raw else rec)]
                     elif isinstance(rec, Channel):
                         channels[rec.id] = rec.topic
                     elif isinstance(rec, Metadata):
@@ -388,13 +500,20 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
     """:func:`read_messages` of a carbody part; raises RecordingError if it is not one, or if it
     was written in a newer major format version (checked as soon as its session record is read,
     before any of its messages is given out)."""
+    for batch in iter_part_batches(path, info, topics=topics):
+        yield from batch
+
+
+def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
+                      raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
+    """:func:`read_batches` of a carbody part, checked as :func:`iter_part` is."""
     info = info if info is not None else PartInfo(path)
     checked = False
 
     def session() -> dict[str, str] | None:
         return info.metadata.get(fmt.META_SESSION) or info.untrusted.get(fmt.META_SESSION)
 
-    for item in read_messages(path, info, topics=topics):
+    for item in read_batches(path, info, topics=topics, raw=raw, summary=summary):
         if not checked and session() is not None:
             fmt.check_format_version(session().get("format_version", "1"), str(path))
             checked = True
@@ -677,6 +796,15 @@ class Recording:
         for p in self.parts:
             for t, msg in iter_part(p.path, PartInfo(p.path), topics={topic}):
                 yield decode_block(t, msg)
+
+    def channel_runs(self, channel: str) -> Iterator[ChannelRun]:
+        """The samples of one channel in sample order, across parts, in bulk: a
+        :class:`ChannelRun` per chunk (more where the blocks of a chunk are not contiguous).
+        The same samples, indices and times as :meth:`blocks`, without an object per block."""
+        topic = fmt.accel_topic(channel)
+        for p in self.parts:
+            for batch in iter_part_batches(p.path, PartInfo(p.path), topics={topic}, raw=True, summary=p.summary):
+                yield from _runs(channel, [d for _, d in batch])
 
     def gaps(self) -> list[EventRecord]:
         return [e for e in self.events if e.kind == "GAP"]
