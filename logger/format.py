@@ -50,7 +50,10 @@ from .proto import carbody_pb2 as pb
 #: 1.1: event kinds SETTLING, MARK, STEP, OVERFLOW with its exact sample range; topics /force/,
 #: /excitation/; closing keys failure, queue_seconds, queue_peak_s, live_view_*. (1 = 1.0.)
 #: 1.2: every metadata record carries its integrity check :data:`META_CHECK_KEY`.
-FORMAT_VERSION = "1.2"
+#: 2.0: ``AccelBlock.samples`` may hold the converter's integer codes (``AccelBlock.encoding``
+#: INT32_SHUFFLED) with the channel's scaling in its metadata (:class:`Scaling`): a 1.x reader
+#: would read those bytes as float32, hence the major version.
+FORMAT_VERSION = "2.0"
 PROFILE = "carbody"
 PART_PATTERN = "part-{index:04d}.mcap"
 PART_RE = re.compile(r"^part-(\d{4,})\.mcap$")
@@ -122,13 +125,188 @@ def event_kind_name(value: int) -> str:
     return pb.EventKind.Name(value)
 
 
+# --------------------------------------------------------------------------- samples
+#: ``AccelBlock.encoding`` values (the enum ``carbody.v1.SampleEncoding``): float32 in the
+#: channel's unit (every 1.x file; imports and other loggers), or the converter's int32 codes,
+#: byte-shuffled (format 2.0; needs the channel's :class:`Scaling`).
+FLOAT32 = pb.FLOAT32
+INT32_SHUFFLED = pb.INT32_SHUFFLED
+#: The same in a channel's metadata (``sample_encoding``; absent = float32).
+ENCODING_NAMES = {FLOAT32: "float32", INT32_SHUFFLED: "int32-shuffled"}
+
+
 def pack_samples(samples) -> bytes:
     """Samples of one channel as packed little-endian float32 (m/s²)."""
     return np.ascontiguousarray(samples, dtype="<f4").tobytes()
 
 
 def unpack_samples(data: bytes) -> np.ndarray:
+    """A FLOAT32 payload (every 1.x block) as float32, without a copy."""
     return np.frombuffer(data, dtype="<f4")
+
+
+def pack_codes(codes) -> bytes:
+    """Codes of one channel as an INT32_SHUFFLED payload: little-endian int32, byte-shuffled
+    (the n lowest bytes, then the n second, third and highest bytes). The shuffle puts the
+    bytes that hardly change (the high ones of 24-bit codes) next to each other for the chunk's
+    zstd: measured 1.93 against 2.63 bytes per sample unshuffled at 2 kS/s
+    (docs/recording-format.md, "Sample encoding"). Lossless for every int32."""
+    c = np.ascontiguousarray(codes, dtype="<i4")
+    return c.view(np.uint8).reshape(-1, 4).T.tobytes()
+
+
+def unpack_codes(data: bytes) -> np.ndarray:
+    """An INT32_SHUFFLED payload as int32 codes (a copy)."""
+    b = np.frombuffer(data, dtype=np.uint8)
+    return np.ascontiguousarray(b.reshape(4, -1).T).view("<i4").reshape(-1)
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """How a channel's codes become its unit (format 2.0), recorded once per part in the
+    channel's metadata: ``value = polynomial(code) / volts_per_unit`` with
+
+    - ``coefficients``: the device scaling coefficients, code → volts, in ascending powers
+      (``c0 + c1·code + c2·code² + …``), as NI-DAQmx gives them for the channel
+      (``AI.DevScalingCoeff``, nidaqmx ``ai_dev_scaling_coeff``: "coefficients of a polynomial
+      equation that NI-DAQmx uses to scale values from the native format of the device to
+      volts", NI-DAQmx C Reference);
+    - ``volts_per_unit``: the sensor's sensitivity, V per unit (V per m/s² for acceleration).
+
+    Evaluated in float64 (Horner's scheme from the highest coefficient, exactly as
+    ``numpy.polynomial.polynomial.polyval``; trailing zero coefficients change no value), divided
+    by ``volts_per_unit`` and rounded once to float32: a 24-bit code is exact in float32, and the
+    float32 value keeps every code apart.
+    """
+
+    coefficients: tuple[float, ...]
+    volts_per_unit: float
+
+    def __post_init__(self) -> None:
+        if not self.coefficients or not all(np.isfinite(self.coefficients)):
+            raise ValueError(f"scaling coefficients must be finite numbers, got {self.coefficients!r}")
+        if not (np.isfinite(self.volts_per_unit) and self.volts_per_unit > 0):
+            raise ValueError(f"volts per unit must be > 0, got {self.volts_per_unit!r}")
+
+    def to_metadata(self) -> dict[str, str]:
+        return {"scale_coefficients": ",".join(repr(float(c)) for c in self.coefficients),
+                "scale_volts_per_unit": repr(float(self.volts_per_unit))}
+
+    @classmethod
+    def from_metadata(cls, data: Mapping[str, str]) -> "Scaling | None":
+        """The scaling of a channel's metadata; None when it has none (1.x, float channels).
+        Raises ValueError for a malformed one."""
+        text = str(data.get("scale_coefficients", "") or "").strip()
+        if not text:
+            return None
+        return cls(tuple(float(x) for x in text.split(",")), float(data.get("scale_volts_per_unit", "") or "nan"))
+
+    def values(self, codes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """float32 values of int codes (any shape)."""
+        codes = np.asarray(codes)
+        out = np.empty(codes.shape, np.float32) if out is None else out
+        c = list(self.coefficients)
+        while len(c) > 1 and c[-1] == 0.0:
+            c.pop()
+        flat_in, flat_out = codes.reshape(-1), out.reshape(-1)
+        step = 1 << 16  # float64 temporaries that stay in cache
+        for i in range(0, flat_in.size, step):
+            x = flat_in[i:i + step].astype(np.float64)
+            acc = np.full(x.shape, c[-1])
+            for ci in c[-2::-1]:
+                acc *= x
+                acc += ci
+            acc /= self.volts_per_unit
+            flat_out[i:i + step] = acc
+        return out
+
+    def quantise(self, values: np.ndarray, bits: int = 24) -> np.ndarray:
+        """int32 codes of values in the unit, as a converter of ``bits`` bits with this (linear)
+        scaling would give them: rounded to the nearest code, clipped to the code range. For
+        the simulated sources and the fake DAQ; a real module's codes come from the driver."""
+        if len(self.coefficients) > 2 and any(self.coefficients[2:]):
+            raise ValueError("quantise() inverts a linear scaling only")
+        c0, c1 = self.coefficients[0], (self.coefficients[1] if len(self.coefficients) > 1 else 0.0)
+        volts = np.asarray(values, dtype=np.float64) * self.volts_per_unit
+        lo, hi = -(1 << (bits - 1)), (1 << (bits - 1)) - 1
+        return np.clip(np.rint((volts - c0) / c1), lo, hi).astype(np.int32)
+
+
+def _need_scaling(scaling: "Scaling | None") -> Scaling:
+    if scaling is None:
+        from . import RecordingError
+
+        raise RecordingError("a block holds integer codes but its channel has no scaling "
+                             "(carbody.channel.<name> scale_coefficients): its values cannot be known")
+    return scaling
+
+
+def _unknown_encoding(value: int):
+    from . import RecordingError
+
+    return RecordingError(f"a block's sample encoding {value} is unknown to this carbody "
+                          f"(it knows {', '.join(ENCODING_NAMES.values())}): upgrade carbody to read it")
+
+
+def block_codes(msg: "pb.AccelBlock") -> np.ndarray:
+    """The int32 codes of an INT32_SHUFFLED block (exactly as the converter gave them)."""
+    if msg.encoding != INT32_SHUFFLED:
+        raise ValueError("block_codes() of a block without codes (FLOAT32)")
+    return unpack_codes(msg.samples)
+
+
+def block_samples(msg: "pb.AccelBlock", scaling: "Scaling | None") -> np.ndarray:
+    """A parsed AccelBlock's samples in the channel's unit (m/s²), float32: a FLOAT32 payload
+    as it is (a view), codes through ``scaling`` (the channel's :class:`Scaling`; None for a
+    channel without one: a block of codes then raises ``RecordingError`` in one line)."""
+    enc = msg.encoding
+    if enc == FLOAT32:
+        return unpack_samples(msg.samples)
+    if enc == INT32_SHUFFLED:
+        return _need_scaling(scaling).values(unpack_codes(msg.samples))
+    raise _unknown_encoding(enc)
+
+
+def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
+    """The codes of consecutive INT32_SHUFFLED blocks, concatenated (see :func:`block_samples_many`)."""
+    payloads = [m.samples for m in msgs]
+    if not payloads:
+        return np.zeros(0, np.int32)
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads)) // 4
+    raw = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+    out = np.empty(int(lengths.sum()), np.int32)
+    # Runs of blocks of one length are un-shuffled in one reshape each (normally the whole list:
+    # blocks are of one length but for a short last block or a partial read).
+    cuts = np.flatnonzero(np.diff(lengths)) + 1
+    starts = np.concatenate(([0], cuts))
+    ends = np.concatenate((cuts, [len(lengths)]))
+    offsets = np.concatenate(([0], np.cumsum(lengths)))
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        n, lo, hi = int(lengths[a]), int(offsets[a]), int(offsets[b])
+        if n == 0:
+            continue
+        planes = raw[4 * lo:4 * hi].reshape(b - a, 4, n)
+        out[lo:hi].view(np.uint8).reshape(b - a, n, 4)[...] = planes.transpose(0, 2, 1)
+    return out
+
+
+def block_samples_many(msgs: "typing.Sequence[pb.AccelBlock]", scaling: "Scaling | None") -> np.ndarray:
+    """:func:`block_samples` of a list of consecutive parsed AccelBlock messages of one channel,
+    concatenated (float32, m/s²): the payloads are gathered and decoded in one go (one join,
+    one view or un-shuffle per run of equal-length blocks, one scaling), with no per-block
+    NumPy work. Blocks of both encodings in one list (not written by carbody) are decoded
+    one by one."""
+    if not msgs:
+        return np.zeros(0, np.float32)
+    encodings = {m.encoding for m in msgs}
+    if encodings == {FLOAT32}:
+        return np.frombuffer(b"".join([m.samples for m in msgs]), dtype="<f4")
+    if encodings == {INT32_SHUFFLED}:
+        return _need_scaling(scaling).values(block_codes_many(msgs))
+    bad = encodings - set(ENCODING_NAMES)
+    if bad:
+        raise _unknown_encoding(min(bad))
+    return np.concatenate([block_samples(m, scaling) for m in msgs]).astype(np.float32, copy=False)
 
 
 def encode_accel_block(
@@ -136,12 +314,18 @@ def encode_accel_block(
     first_sample_time_ns: int,
     first_sample_index: int,
     sample_rate_hz: float,
-    samples,
+    samples=None,
     speed_valid: bool,
     speed_mps: float,
     speed_age_s: float,
+    codes=None,
 ) -> bytes:
-    packed = pack_samples(samples)
+    """One serialised AccelBlock: of ``codes`` (the converter's int codes: INT32_SHUFFLED) when
+    given, else of ``samples`` (float32 in the channel's unit: FLOAT32)."""
+    if codes is not None:
+        packed, encoding = pack_codes(codes), INT32_SHUFFLED
+    else:
+        packed, encoding = pack_samples(samples), FLOAT32
     msg = AccelBlock(
         first_sample_time_ns=int(first_sample_time_ns),
         first_sample_index=int(first_sample_index),
@@ -149,6 +333,7 @@ def encode_accel_block(
         samples=packed,
         sample_count=len(packed) // 4,
         speed=SpeedTag(valid=bool(speed_valid), speed_mps=float(speed_mps), age_s=float(speed_age_s)),
+        encoding=encoding,
     )
     return msg.SerializeToString()
 
@@ -352,7 +537,18 @@ class ChannelChain(_Document):
     position_m: float = 0.0  # x along the carbody from its centre, m, positive forward
     axis: str = ""  # "z" vertical, "y" lateral, "x" longitudinal
     polarity: int = 0  # +1 positive reading = up / left / forward, -1 reversed
+    # Format 2.0: how the channel's blocks hold their samples ("float32", "int32-shuffled"; ""
+    # in 1.x files = float32) and, for codes, their scaling (:class:`Scaling`, once per part).
+    sample_encoding: str = ""
+    scale_coefficients: str = ""  # code → volts, ascending powers, comma-separated (repr floats)
+    scale_volts_per_unit: float = 0.0  # V per unit (m/s²); 0 = no scaling
     extra: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def scaling(self) -> "Scaling | None":
+        """The channel's :class:`Scaling`, or None (float samples); ValueError if malformed."""
+        return Scaling.from_metadata({"scale_coefficients": self.scale_coefficients,
+                                      "scale_volts_per_unit": repr(self.scale_volts_per_unit)})
 
     @classmethod
     def from_descriptor(cls, desc: Any, topic: str) -> "ChannelChain":

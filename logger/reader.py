@@ -412,11 +412,12 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
                              f"({size} bytes, no {fmt.META_SESSION} metadata)")
 
 
-def decode_block(topic: str, msg: Message) -> BlockRecord:
+def decode_block(topic: str, msg: Message, scaling: fmt.Scaling | None = None) -> BlockRecord:
+    """One block; ``scaling``: its channel's (:meth:`Recording.scaling`), needed for blocks of codes."""
     m = fmt.AccelBlock.FromString(msg.data)
     return BlockRecord(
         channel=topic[len(fmt.ACCEL_TOPIC_PREFIX):], log_time_ns=msg.log_time, first_sample_time_ns=m.first_sample_time_ns,
-        first_sample_index=m.first_sample_index, sample_rate_hz=m.sample_rate_hz, samples=fmt.unpack_samples(m.samples),
+        first_sample_index=m.first_sample_index, sample_rate_hz=m.sample_rate_hz, samples=fmt.block_samples(m, scaling),
         speed_valid=m.speed.valid, speed_mps=m.speed.speed_mps, speed_age_s=m.speed.age_s)
 
 
@@ -671,12 +672,22 @@ class Recording:
     def message_count(self, topic: str) -> int:
         return sum(p.message_counts.get(topic, 0) for p in self.parts)
 
+    def scaling(self, channel: str, part: PartInfo | None = None) -> fmt.Scaling | None:
+        """The channel's code scaling in ``part`` (default the first; format 2.0: recorded once per
+        part), None for float samples; RecordingError in one line if malformed."""
+        pi = part if part is not None else self.parts[0]
+        try:
+            return fmt.ChannelChain.from_metadata(pi.metadata.get(fmt.META_CHANNEL_PREFIX + channel, {})).scaling
+        except ValueError as exc:
+            raise RecordingError(f"{pi.path}: channel {channel}: its scaling is malformed ({exc})") from None
+
     def blocks(self, channel: str) -> Iterator[BlockRecord]:
         """The blocks of one channel in sample order, across parts."""
         topic = fmt.accel_topic(channel)
         for p in self.parts:
+            scaling = self.scaling(channel, p)
             for t, msg in iter_part(p.path, PartInfo(p.path), topics={topic}):
-                yield decode_block(t, msg)
+                yield decode_block(t, msg, scaling)
 
     def gaps(self) -> list[EventRecord]:
         return [e for e in self.events if e.kind == "GAP"]

@@ -82,6 +82,15 @@ def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
     return {str(k): v if isinstance(v, str) else json.dumps(v, default=str) for k, v in mapping.items()}
 
 
+def _channel_scaling(ch: ChannelDescriptor) -> fmt.Scaling | None:
+    """The code scaling a channel's descriptor records (None: its blocks are written as floats)."""
+    try:
+        return ch.scaling
+    except ValueError as exc:
+        log.warning("channel %s: its scaling is malformed (%s): its samples are written as float32", ch.name, exc)
+        return None
+
+
 class PartError(OSError):
     """A part could not be opened or written (disk or OS error): the recording ends cleanly."""
 
@@ -526,6 +535,7 @@ class Recorder:
         self._part: PartWriter | None = None
         self._part_index = -1
         self._channels: tuple[ChannelDescriptor, ...] = ()
+        self._scalings: tuple[fmt.Scaling | None, ...] = ()
         self._rate = 0.0
         self._next_index = 0
         self._first_time_ns: int | None = None
@@ -570,6 +580,7 @@ class Recorder:
             raise RecordingError(f"{out}: cannot create the session folder ({probe} is not writable)")
         self.accel.open()
         self._channels = tuple(self.accel.channels)
+        self._scalings = tuple(_channel_scaling(ch) for ch in self._channels)
         self._rate = float(self.accel.sample_rate_hz)
         self.queue.set_rate(self._rate)
         free = shutil.disk_usage(probe).free
@@ -789,12 +800,18 @@ class Recorder:
             age = (b.first_sample_time_ns - self._speed[1]) / 1e9
             if abs(age) <= self.cfg.gps.max_speed_age_s:
                 valid, speed = True, self._speed[0]
+        codes = b.codes if b.codes is not None and b.scaling is not None else None
         for i, ch in enumerate(self._channels):
+            # The converter's codes when the block's scaling is the one this part records for
+            # the channel (format 2.0), else the float samples (a source without codes, or a
+            # scaling that changed since the part began, e.g. another module after a recovery).
+            own = codes is not None and self._scalings[i] is not None and b.scaling[i] == self._scalings[i]  # type: ignore[index]
             data = fmt.encode_accel_block(
                 first_sample_time_ns=b.first_sample_time_ns,
                 first_sample_index=b.first_sample_index,
                 sample_rate_hz=b.sample_rate_hz,
-                samples=b.samples[i],
+                samples=None if own else b.samples[i],
+                codes=codes[i] if own else None,  # type: ignore[index]
                 speed_valid=valid,
                 speed_mps=speed,
                 speed_age_s=age,

@@ -30,7 +30,8 @@ from gps.simulated import NmeaSimulator
 
 from . import ConfigError
 from .config import RecordingConfig
-from .sources import AccelBlock, AccelWaveform, BlockDropper, ChannelDescriptor, Sink, SourceLifecycle
+from .sources import (AccelBlock, AccelWaveform, BlockDropper, ChannelDescriptor, Sink, SourceLifecycle, ni9233_scaling,
+                      scaling_fields)
 
 log = logging.getLogger(__name__)
 
@@ -214,6 +215,7 @@ class SimulatedTrain:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._channels: tuple[ChannelDescriptor, ...] = ()
+        self._scaling: tuple = ()
 
     # AccelSource ---------------------------------------------------------------
     @property
@@ -228,6 +230,9 @@ class SimulatedTrain:
         n = self.waveform.n_channels
         if len(self.cfg.channels) < n:
             raise ConfigError(f"channels: the simulated waveform has {n} channels, {len(self.cfg.channels)} configured")
+        # The simulated NI 9233 converter: every sample is one of its 24-bit codes over ±5 V
+        # (logger.sources.NI9233_NOMINAL_COEFFICIENTS), recorded as codes like a real module's.
+        self._scaling = tuple(ni9233_scaling(c.sensitivity_mv_per_ms2 * 1e-3) for c in self.cfg.channels[:n])
         # The realistic train's parameters are recorded with the channel (the ideal train has none)
         desc = {**dict(self.waveform.describe()), **(self.simulation_metadata() if self.realistic else {})}
         self._channels = tuple(
@@ -239,7 +244,8 @@ class SimulatedTrain:
                 ac_coupling_hz=self.chain.corners[i][0] if self.chain.corners[i] else 0.0,
                 sensor_highpass_hz=self.chain.corners[i][1] if self.chain.corners[i] else 0.0,
                 requested_rate_hz=self.cfg.daq.sample_rate_hz, actual_rate_hz=self._rate,
-                position_m=c.position_m, axis=c.axis, polarity=c.polarity, extra=desc)
+                position_m=c.position_m, axis=c.axis, polarity=c.polarity, extra=desc,
+                **scaling_fields(self._scaling[i]))  # type: ignore[arg-type]
             for i, c in enumerate(self.cfg.channels[:n]))
 
     def simulation_metadata(self) -> dict[str, str]:
@@ -366,7 +372,9 @@ class SimulatedTrain:
             samples = batch[:, index - batch_start:index - batch_start + n]
             self._wait_until(block_end_ns, wall0)
             first_ns = t0 + int(round(index * 1e9 / fs))
-            block = AccelBlock(index, first_ns, self.clock() if not self.fast else block_end_ns, fs, samples.astype(np.float32))
+            codes = np.stack([sc.quantise(samples[i]) for i, sc in enumerate(self._scaling)])
+            values = np.stack([sc.values(codes[i]) for i, sc in enumerate(self._scaling)])
+            block = AccelBlock(index, first_ns, self.clock() if not self.fast else block_end_ns, fs, values, codes, self._scaling)
             if offer is None:
                 sink(block)
             else:

@@ -32,7 +32,7 @@ import numpy as np
 
 from gps.events import EVENT_KINDS, SourceEvent  # noqa: F401  (re-exported)
 
-from .format import ChannelChain
+from .format import ENCODING_NAMES, INT32_SHUFFLED, ChannelChain, Scaling
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +139,28 @@ def sink_offer(sink: Sink, item: object) -> bool:
     return bool(offer(item))
 
 
+#: The NI 9233's converter as the simulated sources and the fake DAQ model it: 24-bit codes over
+#: its ±5 V input range (NI 9233 specifications: 24-bit resolution, ±5 V), i.e. a code of
+#: 5 V / 2²³ ≈ 0.596 µV, no offset. Nominal (assumed): a real module's polynomial is its own
+#: calibration and is read from the driver (``ai_dev_scaling_coeff``), never taken from here.
+NI9233_BITS = 24
+NI9233_NOMINAL_COEFFICIENTS = (0.0, 5.0 / 2 ** 23, 0.0, 0.0)
+
+
+def ni9233_scaling(volts_per_unit: float, coefficients: tuple[float, ...] = NI9233_NOMINAL_COEFFICIENTS) -> Scaling:
+    """The scaling of a channel on an NI 9233 with a sensor of ``volts_per_unit`` V per m/s²."""
+    return Scaling(tuple(float(c) for c in coefficients), float(volts_per_unit))
+
+
+def scaling_fields(scaling: Scaling | None) -> dict[str, object]:
+    """The :class:`ChannelDescriptor` fields that record a channel's scaling (none: float samples)."""
+    if scaling is None:
+        return {}
+    meta = scaling.to_metadata()
+    return {"sample_encoding": ENCODING_NAMES[INT32_SHUFFLED], "scale_coefficients": meta["scale_coefficients"],
+            "scale_volts_per_unit": float(scaling.volts_per_unit)}
+
+
 @dataclass(frozen=True)
 class AccelBlock:
     """Samples of every channel of a task, contiguous in the sample clock.
@@ -147,6 +169,12 @@ class AccelBlock:
     the start of the session on the sample clock (it jumps forward over a gap, never back).
     ``first_sample_time_ns`` is the host-clock time of the first sample (start time + index ÷
     actual rate); ``arrival_time_ns`` is the host clock when the block reached the sink.
+
+    ``codes`` (format 2.0): the converter's int32 codes, shape (n_channels, n), when the source
+    has them (the NI raw read, the simulated converter), with ``scaling`` (one
+    :class:`logger.format.Scaling` per channel) such that ``samples[i] ==
+    scaling[i].values(codes[i])``. The recorder writes the codes of a channel whose scaling is
+    the one recorded in the part, the float samples otherwise.
     """
 
     first_sample_index: int
@@ -154,6 +182,8 @@ class AccelBlock:
     arrival_time_ns: int
     sample_rate_hz: float
     samples: np.ndarray
+    codes: np.ndarray | None = None
+    scaling: tuple[Scaling, ...] | None = None
 
     @property
     def n_samples(self) -> int:
