@@ -38,7 +38,7 @@ from gps.clock import time_ns as host_time_ns  # the one host clock (≤ 1 ms on
 from . import ConfigError, LoggerError
 from .config import RecordingConfig, check_ni9233_rate
 from .sample_clock import SampleClockEstimator
-from .sources import AccelBlock, ChannelDescriptor, SourceEvent, sink_has_room
+from .sources import AccelBlock, ChannelDescriptor, SourceEvent, ni9233_scaling, scaling_fields, sink_has_room
 
 log = logging.getLogger(__name__)
 
@@ -430,6 +430,7 @@ class NidaqSource:
         self._index = 0  # session index of the next sample to read
         self._n = 0
         self._flat = np.zeros(0)
+        self._scalings: tuple | None = None  # per channel, when reading raw codes
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._clock: SampleClockEstimator | None = None
@@ -602,8 +603,9 @@ class NidaqSource:
                        "input_delay_applied_ns": str(self._delay_ns),
                        "buffer_samples": str(self._buffer_samples),
                        "watchdog_seconds": f"{d.watchdog_seconds:g}"},
+                **scaling_fields(self._scalings[i] if self._scalings else None),  # type: ignore[arg-type]
             )
-            for ch in self.cfg.channels
+            for i, ch in enumerate(self.cfg.channels)
         )
 
     def _check_devices(self, per_device: dict[str, list[str]]) -> None:
@@ -667,7 +669,7 @@ class NidaqSource:
         """Create, configure and commit the task (at open and after every recovery)."""
         from nidaqmx.constants import (  # noqa: PLC0415
             AccelSensitivityUnits, AccelUnits, AcquisitionType, Coupling, ExcitationSource, OverwriteMode, TaskMode)
-        from nidaqmx.stream_readers import AnalogMultiChannelReader  # noqa: PLC0415
+        from nidaqmx.stream_readers import AnalogMultiChannelReader, AnalogUnscaledReader  # noqa: PLC0415
 
         cfg = self.cfg
         task = self._new_task(first)
@@ -707,18 +709,48 @@ class NidaqSource:
             except Exception:  # noqa: BLE001 - closing a half-made task; the first error matters
                 pass
             raise
-        reader = AnalogMultiChannelReader(task.in_stream)
+        # Raw reads (format 2.0): the converter's codes (DAQmxReadBinaryI32, nidaqmx
+        # AnalogUnscaledReader.read_int32) with each channel's device scaling coefficients
+        # (AI.DevScalingCoeff, nidaqmx ai_dev_scaling_coeff: the polynomial NI-DAQmx itself uses
+        # from the device's native format to volts), so that the recording holds exactly what the
+        # module gave. A driver or module that does not give them: scaled float64 reads, as before.
+        scalings = self._read_scalings(task)
+        reader = AnalogUnscaledReader(task.in_stream) if scalings else AnalogMultiChannelReader(task.in_stream)
         reader.verify_array_shape = False  # shape fixed here; saves an attribute RPC per read
         with self._lock:
             self._task = task
             self._reader = reader
+            self._scalings = scalings
             self._n = n
             self._buffer_samples = buf
             # Room for a catch-up read of up to 1 s (or the whole buffer) at once.
             self._max_blocks = max(1, min(buf // n, int(round(1.0 / self.block_seconds))))
             # One flat array: a read of k samples uses its C-contiguous prefix viewed as
             # (channels, k) — the local driver's ctypes interface requires contiguous arrays.
-            self._flat = np.zeros(len(cfg.channels) * n * self._max_blocks)
+            self._flat = np.zeros(len(cfg.channels) * n * self._max_blocks, np.int32 if scalings else np.float64)
+
+    def _read_scalings(self, task) -> tuple | None:
+        """Each channel's :class:`logger.format.Scaling` (device coefficients, code → volts, and
+        the sensitivity the driver was given, in V per m/s²), or None when the driver gives no
+        coefficients (then the source reads scaled values)."""
+        errors = _daq_error_types()
+        out = []
+        for ch in self.cfg.channels:
+            try:
+                coeffs = tuple(float(c) for c in task.ai_channels[ch.name].ai_dev_scaling_coeff)
+                # The volts per m/s² of the sensitivity passed to the driver (mV/g, G_N), computed
+                # as the driver was given it.
+                out.append(ni9233_scaling(ch.sensitivity_mv_per_ms2 * G_N * 1e-3 / G_N, coeffs))
+            except (errors.DaqError, errors.RpcError, ValueError) as exc:
+                log.warning("channel %s: no device scaling coefficients (%s): recording scaled values (float32)",
+                            ch.name, _describe_error(exc))
+                return None
+        return tuple(out)
+
+    def _read_into(self, buf: np.ndarray, n: int, timeout: float) -> int:
+        if self._scalings:
+            return self._reader.read_int32(buf, n, timeout=timeout)
+        return self._reader.read_many_sample(buf, n, timeout=timeout)
 
     def start(self, sink) -> None:
         if self._task is None:
@@ -874,7 +906,7 @@ class NidaqSource:
         buf = self._view(n * blocks)
         called = time.monotonic()
         try:
-            got = self._reader.read_many_sample(buf, n * blocks, timeout=timeout)
+            got = self._read_into(buf, n * blocks, timeout)
         except errors.DaqReadError as exc:
             if exc.error_code != SAMPLES_NOT_YET_AVAILABLE:
                 raise
@@ -909,7 +941,15 @@ class NidaqSource:
             if self._pending_restart is not None:
                 self._emit_restart_gap(n, arrival)
             t = self._clock.place(self._index, n, arrival) - self._delay_ns
-            block = AccelBlock(self._index, t, arrival, self._rate, data.copy())
+            sc = self._scalings
+            if sc:
+                codes = data.copy()
+                values = np.empty(codes.shape, np.float32)
+                for i, s in enumerate(sc):
+                    s.values(codes[i], out=values[i])
+                block = AccelBlock(self._index, t, arrival, self._rate, values, codes, sc)
+            else:
+                block = AccelBlock(self._index, t, arrival, self._rate, data.copy())
             self._index += n
         self._sink(block)
 
@@ -955,7 +995,7 @@ class NidaqSource:
         buf = self._view(n)
         stream.offset = lost
         try:
-            self._reader.read_many_sample(buf, n, timeout=self._read_timeout(n))
+            self._read_into(buf, n, self._read_timeout(n))
         except BaseException:
             try:
                 stream.offset = 0

@@ -34,6 +34,12 @@ class ModuleSpec:
     #: for the dead-channel model and the check's noise-floor threshold)
     noise_floor_v_rms: float = 30e-6
     reports_iepe_status: bool = False  # AI.OpenChanDetect / IEPE open-short status (the 9233 has none)
+    #: The converter: device scaling coefficients, code → volts, ascending powers, as the driver
+    #: reports them (AI.DevScalingCoeff), and the code width. Every value the module gives is one
+    #: of its codes; a scaled read is this polynomial of the code through the sensor's scaling.
+    #: Empty: no converter modelled (values unquantised, raw reads refused by the fake).
+    code_coefficients: tuple[float, ...] = ()
+    code_bits: int = 24
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,10 @@ register_product(ChassisSpec("cDAQ-9174", slots=4))
 register_product(ModuleSpec(
     "NI 9233", ai=4, rates_hz=NI9233_RATES_HZ, input_range_v=5.0, couplings=frozenset({"AC"}),
     iepe_currents_a=(0.002,), channel_types=frozenset({"CreateAIAccelChan", "CreateAIVoltageChan"}),
+    # 24-bit delta-sigma converter over ±5 V (NI 9233 specifications): 5 V / 2²³ per code. The
+    # +0.021 % gain and −3.1 µV offset are an *invented* calibration (not a real module's), so that
+    # a reader assuming the nominal polynomial instead of the recorded one is caught by the tests.
+    code_coefficients=(-3.1e-6, 5.0 / 2 ** 23 * 1.00021, 0.0, 0.0),
 ))
 # An NI 9234 for tests of the "wrong module" refusal; its rates: 13.1072 MHz / 256 / n, n = 1…31.
 register_product(ModuleSpec(

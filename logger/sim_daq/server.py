@@ -152,6 +152,14 @@ REMOVAL_CODES = frozenset({E.DEV_CANNOT_BE_ACCESSED, E.DEVICE_GUID_NOT_FOUND, E.
 REMOVAL_S = 2.0
 
 
+def _quantise(spec: ModuleSpec, volts: np.ndarray) -> np.ndarray:
+    """A module's codes of input voltages: the nearest code of its (linear) converter, clipped to
+    the code range (a delta-sigma converter saturates at full scale)."""
+    c0, c1 = spec.code_coefficients[:2]
+    lo, hi = -(1 << (spec.code_bits - 1)), (1 << (spec.code_bits - 1)) - 1
+    return np.clip(np.rint((volts - c0) / c1), lo, hi).astype(np.int32)
+
+
 def inject(code: int, at_index: int, *, buffer_seconds_hint: float = 0.0, seconds: float | None = None):
     """``--inject CODE:INDEX[:SECONDS]`` → the fault that produces it. −200279 is a real overwrite
     (a stall longer than the buffer), so its GAP count is the server's exact count; a removal
@@ -315,11 +323,47 @@ class FakeDaqServer(DaqmxService):
                                                               volts_per_si=0.01) for k in range(n_channels)]
         return self._scaled(chans, int(start_index), int(n), rate)
 
+    def expected_codes(self, start_index: int, n: int, n_channels: int = 4, rate_hz: float = 0.0) -> np.ndarray:
+        """The converter's codes for device indices [start_index, start_index + n) (int32), what a
+        raw read (ReadBinaryI32) returns; :meth:`expected_samples` is their scaled value."""
+        rate = rate_hz or self._last_rate
+        chans = self._last_channels[:n_channels] or [Channel(f"{self.MODULE}/ai{k}", f"ai{k}", "ai_accel",
+                                                              volts_per_si=0.01) for k in range(n_channels)]
+        return self._codes(chans, int(start_index), int(n), rate)
+
+    def _codes(self, chans: list[Channel], first: int, n: int, rate: float) -> np.ndarray:
+        """The modules' codes: the input in volts, quantised by each module's converter
+        (``ModuleSpec.code_coefficients``; the code range clips just past ±5 V)."""
+        data = self.physics.ai_samples(chans, first, n, rate)
+        out = np.empty(data.shape, np.int32)
+        for k, c in enumerate(chans):
+            spec = self._spec(c.device)
+            if spec is None or not spec.code_coefficients:
+                raise self._unimplemented(f"raw read of {c.physical}: the fake models no converter for this module")
+            out[k] = _quantise(spec, data[k] * c.volts_per_si)
+        return out
+
     def _scaled(self, chans: list[Channel], first: int, n: int, rate: float) -> np.ndarray:
+        """What a scaled read (ReadAnalogF64) returns: for a module with a converter model, the
+        device polynomial of each code (Horner, float64) through the sensor's scaling, as DAQmx
+        scales raw data (AI.DevScalingCoeff: "coefficients of a polynomial equation that NI-DAQmx
+        uses to scale values from the native format of the device to volts", NI-DAQmx C
+        Reference); otherwise the input clipped just past the range."""
         data = self.physics.ai_samples(chans, first, n, rate)
         out = np.empty_like(data)
         for k, c in enumerate(chans):
             spec = self._spec(c.device)
+            if spec is not None and spec.code_coefficients:
+                codes = _quantise(spec, data[k] * c.volts_per_si).astype(np.float64)
+                coeffs = list(spec.code_coefficients)
+                while len(coeffs) > 1 and coeffs[-1] == 0.0:
+                    coeffs.pop()
+                acc = np.full(n, coeffs[-1])
+                for ci in coeffs[-2::-1]:
+                    acc *= codes
+                    acc += ci
+                out[k] = acc / c.volts_per_si * c.unit_scale
+                continue
             lim = (spec.input_range_v if spec else 5.0) / c.volts_per_si * 1.02  # the ADC clips just past range
             out[k] = np.clip(data[k], -lim, lim) * c.unit_scale
         return out
@@ -909,6 +953,45 @@ class FakeDaqServer(DaqmxService):
         return t.read_pos + t.offset
 
     def _rpc_ReadAnalogF64(self, req):
+        first, n, asked, status, chans, rate = self._read(req)
+        # grpc-device resizes read_array to array_size_in_samps (zeros past the data); by channel,
+        # channel c's samples start at c × num_samps_per_chan (what nidaqmx's Task.read slices).
+        out = np.zeros(max(int(req.array_size_in_samps), asked * len(chans)))
+        if n:
+            data = self._scaled(chans, first, n, rate)
+            out[: asked * len(chans)].reshape(len(chans), asked)[:, :n] = data
+        return self._pb2.ReadAnalogF64Response(read_array=out, samps_per_chan_read=n, status=status)
+
+    def _rpc_ReadBinaryI32(self, req):
+        """The raw read (nidaqmx ``AnalogUnscaledReader.read_int32``, DAQmxReadBinaryI32): the
+        converter's codes, int32, grouped by channel. The same task, timing, buffer and partial
+        read rules as ReadAnalogF64 (grpc-device generates both from one template:
+        generated/nidaqmx/nidaqmx_service.cpp; a timed-out read is OK with status −200284 and the
+        samples read so far)."""
+        first, n, asked, status, chans, rate = self._read(req)
+        out = np.zeros(max(int(req.array_size_in_samps), asked * len(chans)), np.int32)
+        if n:
+            out[: asked * len(chans)].reshape(len(chans), asked)[:, :n] = self._codes(chans, first, n, rate)
+        return self._pb2.ReadBinaryI32Response(read_array=out, samps_per_chan_read=n, status=status)
+
+    def _rpc_GetChanAttributeDoubleArray(self, req):
+        """AI.DevScalingCoeff (0x1930, nidaqmx ``ai_dev_scaling_coeff``): the module's code → volts
+        polynomial. Like every property read, it verifies the task first (an invalid
+        configuration fails here, not later)."""
+        t = self._task(req.task)
+        with self._lock:
+            if req.attribute_raw != 0x1930:
+                raise self._unimplemented(f"GetChanAttributeDoubleArray(0x{req.attribute_raw:X})")
+            c = self._chan(t, req.channel)[0]
+            self._verify(t)
+            spec = self._spec(c.device)
+            if spec is None or not spec.code_coefficients:
+                raise self._unimplemented(f"AI.DevScalingCoeff of {c.physical}: no converter modelled")
+            return self._pb2.GetChanAttributeDoubleArrayResponse(value=list(spec.code_coefficients))
+
+    def _read(self, req):
+        """The read common to every read RPC: waits, faults, overwrite, partial read; returns
+        (first device index, samples read, samples asked, status, channels, rate)."""
         t = self._task(req.task)
         n = int(req.num_samps_per_chan)
         timeout = req.timeout
@@ -968,13 +1051,7 @@ class FakeDaqServer(DaqmxService):
                 self._served_to = max(self._served_to, first + n)
             chans = list(t.channels)
             rate = t.rate_hz
-        # grpc-device resizes read_array to array_size_in_samps (zeros past the data); by channel,
-        # channel c's samples start at c × num_samps_per_chan (what nidaqmx's Task.read slices).
-        out = np.zeros(max(int(req.array_size_in_samps), asked * len(chans)))
-        if n:
-            data = self._scaled(chans, first, n, rate)
-            out[: asked * len(chans)].reshape(len(chans), asked)[:, :n] = data
-        return self._pb2.ReadAnalogF64Response(read_array=out, samps_per_chan_read=n, status=status)
+        return first, n, asked, status, chans, rate
 
     # ---- analog output (dispatched to the physics; the lab adds the AO channel type) ---------
     def _ao_channels(self, t: _Task) -> list[Channel]:

@@ -177,7 +177,11 @@ def test_sim_address_runs_an_in_process_fake_through_nidaqmx(ni):
     blocks = ni.blocks_of(items)
     assert blocks and calls
     b = blocks[1]
-    assert np.allclose(b.samples[1], 1.5 + np.arange(b.first_sample_index, b.first_sample_index + b.n_samples) * 1e-3)
+    # Within half a code of the 9233's converter (raw reads, format 2.0): 5 V / 2²³ / 2 over 10 mV/(m/s²).
+    half_code = 5.0 / 2 ** 23 / 2 / 0.01 * 1.0003
+    assert np.allclose(b.samples[1], 1.5 + np.arange(b.first_sample_index, b.first_sample_index + b.n_samples) * 1e-3,
+                       rtol=0, atol=half_code)
+    assert b.codes is not None and b.codes.dtype == np.int32
 
 
 def test_grpc_server_gone_and_back_is_a_device_loss_not_the_end(ni):
@@ -271,7 +275,13 @@ def test_grpc_reads_are_grpc_block_seconds_long_and_read_no_attribute_once_caugh
     assert [b.first_sample_index for b in blocks] == list(range(0, 500 * len(blocks), 500))
     ni.assert_bit_identical(server, blocks)
     during = server.calls[calls_before:]
-    reads = during.count("ReadAnalogF64")
+    # Raw reads (format 2.0): the converter's codes through nidaqmx's own gRPC client, never a scaled read.
+    reads = during.count("ReadBinaryI32")
+    assert during.count("ReadAnalogF64") == 0
+    assert all(b.codes is not None and np.array_equal(b.codes, server.expected_codes(b.first_sample_index, b.n_samples, 4))
+               for b in blocks)
+    scaling = blocks[0].scaling
+    assert scaling[0].coefficients == (-3.1e-6, 5.0 / 2 ** 23 * 1.00021, 0.0, 0.0)  # the module's, not the nominal
     assert len(blocks) - 1 <= reads <= len(blocks) + 1  # one read per block
     # The bursty USB delivery may leave a block waiting now and then (a catch-up query each).
     assert during.count("GetReadAttributeUInt32") <= 0.1 * reads  # the old once-a-second query: 0.25
