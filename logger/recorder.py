@@ -406,8 +406,21 @@ class PartWriter:
 
     def flush(self) -> None:
         """Finalise the chunk in progress and hand it to the OS (survives kill -9)."""
+        self._chunks_indexed = len(getattr(self._writer, "_Writer__chunk_indices", ()))
         self._writer.flush()
         self.chunks += 1
+
+    def chunk_on_disk(self) -> bool:
+        """After a failed :meth:`flush`: whether the chunk it finalised is nevertheless whole in
+        the file (the file reaches the end of that chunk's record, per the writer's chunk index)."""
+        indexes = getattr(self._writer, "_Writer__chunk_indices", None)  # mcap's Writer keeps them privately
+        if not indexes or len(indexes) <= getattr(self, "_chunks_indexed", len(indexes)):
+            return False
+        ci = indexes[-1]
+        try:
+            return os.fstat(self._file.fileno()).st_size >= ci.chunk_start_offset + ci.chunk_length
+        except (OSError, ValueError):
+            return False
 
     @property
     def file_bytes(self) -> int:
@@ -1091,7 +1104,14 @@ class Recorder:
     def _flush_part(self) -> None:
         """Flush the current part; what was counted until now is then on disk (the closing
         summary says what is on disk, not what was queued)."""
-        self._part.flush()
+        try:
+            self._part.flush()
+        except OSError:
+            # The chunk may be whole on disk although a later write of the flush failed (its
+            # message index, the stream's buffer): then its samples are on disk (recovery reads it).
+            if self._part.chunk_on_disk():
+                self._durable = (self._next_index, self.counters.lost_samples)
+            raise
         self._durable = (self._next_index, self.counters.lost_samples)
 
     def _rms_1s(self) -> float | None:

@@ -16,6 +16,7 @@ from logger import RecordingError
 from logger import format as fmt
 from logger.reader import Recording, load_channel, read_messages
 from logger.simulate import TwoResonanceWaveform
+from logger.sources import ni9233_scaling
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +34,10 @@ def expected_samples(n, cfg, seed=1, block=200):
     out = []
     for i in range(0, n, block):
         t = (i + np.arange(block)) / cfg.daq.sample_rate_hz
-        out.append(w.next_block(t, profile.speed(t), profile.distance(t))[0].astype(np.float32))
-    return np.concatenate(out)[:n]
+        out.append(w.next_block(t, profile.speed(t), profile.distance(t))[0])
+    # ... as the simulated NI 9233 converter records it: its 24-bit code, scaled back (format 2.0).
+    scaling = ni9233_scaling(cfg.channels[0].sensitivity_mv_per_ms2 * 1e-3)
+    return scaling.values(scaling.quantise(np.concatenate(out)[:n]))
 
 
 def test_round_trip_samples_times_and_counts(session60, simulated_config):
@@ -93,7 +96,9 @@ def test_same_seed_same_samples_other_seed_other_samples(tmp_path, record_fast, 
     xc = load_channel(Recording(tmp_path / "c"), "carbody_mid_z")[1]
     n = min(len(xa), len(xb), len(xc))
     assert xa[:n].tobytes() == xb[:n].tobytes()
-    assert np.mean(xa[:n] == xc[:n]) < 0.01
+    # Samples are the converter's codes (6e-5 m/s² each at 10 mV/(m/s²)): two seeds meet on the
+    # same code where both signals are small (2.4 % of these 5 s), never on most samples.
+    assert np.mean(xa[:n] == xc[:n]) < 0.05
 
 
 def test_parts_rotate_and_repeat_metadata(tmp_path, record_fast, simulated_config):
