@@ -51,7 +51,7 @@ from .proto import carbody_pb2 as pb
 #: /excitation/; closing keys failure, queue_seconds, queue_peak_s, live_view_*. (1 = 1.0.)
 #: 1.2: every metadata record carries its integrity check :data:`META_CHECK_KEY`.
 #: 2.0: ``AccelBlock.samples`` may hold the converter's integer codes (``AccelBlock.encoding``
-#: INT32_SHUFFLED) with the channel's scaling in its metadata (:class:`Scaling`): a 1.x reader
+#: INT32_DELTA_SHUFFLED) with the channel's scaling in its metadata (:class:`Scaling`): a 1.x reader
 #: would read those bytes as float32, hence the major version.
 FORMAT_VERSION = "2.0"
 PROFILE = "carbody"
@@ -128,11 +128,11 @@ def event_kind_name(value: int) -> str:
 # --------------------------------------------------------------------------- samples
 #: ``AccelBlock.encoding`` values (the enum ``carbody.v1.SampleEncoding``): float32 in the
 #: channel's unit (every 1.x file; imports and other loggers), or the converter's int32 codes,
-#: byte-shuffled (format 2.0; needs the channel's :class:`Scaling`).
+#: as differences, byte-shuffled (format 2.0; needs the channel's :class:`Scaling`).
 FLOAT32 = pb.FLOAT32
-INT32_SHUFFLED = pb.INT32_SHUFFLED
+INT32_DELTA_SHUFFLED = pb.INT32_DELTA_SHUFFLED
 #: The same in a channel's metadata (``sample_encoding``; absent = float32).
-ENCODING_NAMES = {FLOAT32: "float32", INT32_SHUFFLED: "int32-shuffled"}
+ENCODING_NAMES = {FLOAT32: "float32", INT32_DELTA_SHUFFLED: "int32-delta-shuffled"}
 
 
 def pack_samples(samples) -> bytes:
@@ -146,19 +146,26 @@ def unpack_samples(data: bytes) -> np.ndarray:
 
 
 def pack_codes(codes) -> bytes:
-    """Codes of one channel as an INT32_SHUFFLED payload: little-endian int32, byte-shuffled
-    (the n lowest bytes, then the n second, third and highest bytes). The shuffle puts the
-    bytes that hardly change (the high ones of 24-bit codes) next to each other for the chunk's
-    zstd: measured 1.93 against 2.63 bytes per sample unshuffled at 2 kS/s
-    (docs/recording-format.md, "Sample encoding"). Lossless for every int32."""
-    c = np.ascontiguousarray(codes, dtype="<i4")
-    return c.view(np.uint8).reshape(-1, 4).T.tobytes()
+    """Codes of one channel as an INT32_DELTA_SHUFFLED payload: the first code, then each code
+    minus the one before (int32, wrapping: lossless for every int32), little-endian and
+    byte-shuffled (the n lowest bytes, then the n second, third and highest bytes). The
+    differences of a signal sampled far above its content are small, and the shuffle puts their
+    nearly constant high bytes together for the chunk's zstd: 1.26 against 1.84 bytes per sample
+    (codes shuffled without differences) on the simulated train at 2 kS/s
+    (docs/recording-format.md, "Sample encoding")."""
+    c = np.ascontiguousarray(codes, dtype="<i4").reshape(-1)
+    d = np.empty_like(c)
+    if c.size:
+        d[0] = c[0]
+        np.subtract(c[1:], c[:-1], out=d[1:])
+    return d.view(np.uint8).reshape(-1, 4).T.tobytes()
 
 
 def unpack_codes(data: bytes) -> np.ndarray:
-    """An INT32_SHUFFLED payload as int32 codes (a copy)."""
+    """An INT32_DELTA_SHUFFLED payload as int32 codes (a new array)."""
     b = np.frombuffer(data, dtype=np.uint8)
-    return np.ascontiguousarray(b.reshape(4, -1).T).view("<i4").reshape(-1)
+    d = np.ascontiguousarray(b.reshape(4, -1).T).view("<i4").reshape(-1)
+    return np.cumsum(d, dtype=np.int32)
 
 
 @dataclass(frozen=True)
@@ -249,8 +256,8 @@ def _unknown_encoding(value: int):
 
 
 def block_codes(msg: "pb.AccelBlock") -> np.ndarray:
-    """The int32 codes of an INT32_SHUFFLED block (exactly as the converter gave them)."""
-    if msg.encoding != INT32_SHUFFLED:
+    """The int32 codes of an INT32_DELTA_SHUFFLED block (exactly as the converter gave them)."""
+    if msg.encoding != INT32_DELTA_SHUFFLED:
         raise ValueError("block_codes() of a block without codes (FLOAT32)")
     return unpack_codes(msg.samples)
 
@@ -262,32 +269,44 @@ def block_samples(msg: "pb.AccelBlock", scaling: "Scaling | None") -> np.ndarray
     enc = msg.encoding
     if enc == FLOAT32:
         return unpack_samples(msg.samples)
-    if enc == INT32_SHUFFLED:
+    if enc == INT32_DELTA_SHUFFLED:
         return _need_scaling(scaling).values(unpack_codes(msg.samples))
     raise _unknown_encoding(enc)
 
 
 def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
-    """The codes of consecutive INT32_SHUFFLED blocks, concatenated (see :func:`block_samples_many`)."""
+    """The codes of consecutive INT32_DELTA_SHUFFLED blocks, concatenated (see
+    :func:`block_samples_many`): one join, one un-shuffle per run of equal-length blocks, the
+    first difference of each block made relative to the previous block's last code (that
+    block's sum of differences), one cumulative sum."""
     payloads = [m.samples for m in msgs]
     if not payloads:
         return np.zeros(0, np.int32)
     lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads)) // 4
     raw = np.frombuffer(b"".join(payloads), dtype=np.uint8)
-    out = np.empty(int(lengths.sum()), np.int32)
+    d = np.empty(int(lengths.sum()), np.int32)
     # Runs of blocks of one length are un-shuffled in one reshape each (normally the whole list:
     # blocks are of one length but for a short last block or a partial read).
     cuts = np.flatnonzero(np.diff(lengths)) + 1
-    starts = np.concatenate(([0], cuts))
-    ends = np.concatenate((cuts, [len(lengths)]))
+    run_starts = np.concatenate(([0], cuts))
+    run_ends = np.concatenate((cuts, [len(lengths)]))
     offsets = np.concatenate(([0], np.cumsum(lengths)))
-    for a, b in zip(starts.tolist(), ends.tolist()):
+    for a, b in zip(run_starts.tolist(), run_ends.tolist()):
         n, lo, hi = int(lengths[a]), int(offsets[a]), int(offsets[b])
         if n == 0:
             continue
         planes = raw[4 * lo:4 * hi].reshape(b - a, 4, n)
-        out[lo:hi].view(np.uint8).reshape(b - a, n, 4)[...] = planes.transpose(0, 2, 1)
-    return out
+        dst = d[lo:hi].view(np.uint8).reshape(b - a, n, 4)
+        group = max(1, (1 << 16) // n)  # ~64 k samples at a time: stays in cache; plane by plane is 2× a transpose
+        for g in range(0, b - a, group):
+            for k in range(4):
+                dst[g:g + group, :, k] = planes[g:g + group, k, :]
+    nonempty = lengths > 0
+    starts = offsets[:-1][nonempty]
+    if starts.size > 1:
+        last = np.add.reduceat(d, starts, dtype=np.int32)  # each block's last code (wrapping int32)
+        d[starts[1:]] -= last[:-1]
+    return np.cumsum(d, dtype=np.int32, out=d)  # in place: no second array to fault in
 
 
 def block_samples_many(msgs: "typing.Sequence[pb.AccelBlock]", scaling: "Scaling | None") -> np.ndarray:
@@ -301,7 +320,7 @@ def block_samples_many(msgs: "typing.Sequence[pb.AccelBlock]", scaling: "Scaling
     encodings = {m.encoding for m in msgs}
     if encodings == {FLOAT32}:
         return np.frombuffer(b"".join([m.samples for m in msgs]), dtype="<f4")
-    if encodings == {INT32_SHUFFLED}:
+    if encodings == {INT32_DELTA_SHUFFLED}:
         return _need_scaling(scaling).values(block_codes_many(msgs))
     bad = encodings - set(ENCODING_NAMES)
     if bad:
@@ -320,10 +339,10 @@ def encode_accel_block(
     speed_age_s: float,
     codes=None,
 ) -> bytes:
-    """One serialised AccelBlock: of ``codes`` (the converter's int codes: INT32_SHUFFLED) when
+    """One serialised AccelBlock: of ``codes`` (the converter's int codes: INT32_DELTA_SHUFFLED) when
     given, else of ``samples`` (float32 in the channel's unit: FLOAT32)."""
     if codes is not None:
-        packed, encoding = pack_codes(codes), INT32_SHUFFLED
+        packed, encoding = pack_codes(codes), INT32_DELTA_SHUFFLED
     else:
         packed, encoding = pack_samples(samples), FLOAT32
     msg = AccelBlock(
@@ -537,7 +556,7 @@ class ChannelChain(_Document):
     position_m: float = 0.0  # x along the carbody from its centre, m, positive forward
     axis: str = ""  # "z" vertical, "y" lateral, "x" longitudinal
     polarity: int = 0  # +1 positive reading = up / left / forward, -1 reversed
-    # Format 2.0: how the channel's blocks hold their samples ("float32", "int32-shuffled"; ""
+    # Format 2.0: how the channel's blocks hold their samples ("float32", "int32-delta-shuffled"; ""
     # in 1.x files = float32) and, for codes, their scaling (:class:`Scaling`, once per part).
     sample_encoding: str = ""
     scale_coefficients: str = ""  # code → volts, ascending powers, comma-separated (repr floats)
