@@ -72,10 +72,10 @@ def _part(path, version: str, *, future_topic: bool = False, future_kind: bool =
 
 
 def test_a_newer_minor_version_is_read_ignoring_what_it_does_not_know(tmp_path, caplog):
-    _part(tmp_path / "part-0000.mcap", "1.7", future_topic=True, future_kind=True)
+    _part(tmp_path / "part-0000.mcap", "2.7", future_topic=True, future_kind=True)
     caplog.set_level("INFO", logger="logger.reader")
     rec = Recording(tmp_path)
-    assert rec.format_version == (1, 7)
+    assert rec.format_version == (2, 7)
     assert [e.kind for e in rec.events] == ["MARK"] and rec.marks[0].tag == "station"
     assert len(rec.notes) == 2
     assert "1 event(s) of a kind this carbody does not know ignored" in rec.notes[0]
@@ -85,11 +85,11 @@ def test_a_newer_minor_version_is_read_ignoring_what_it_does_not_know(tmp_path, 
 
 
 def test_a_newer_major_version_is_refused_in_one_line(tmp_path, env, carbody):
-    _part(tmp_path / "part-0000.mcap", "2.0")
+    _part(tmp_path / "part-0000.mcap", "3.0")
     with pytest.raises(RecordingError) as err:
         Recording(tmp_path)
     msg = str(err.value)
-    assert "format version 2.0 is newer than this carbody reads (1.x)" in msg and "\n" not in msg
+    assert "format version 3.0 is newer than this carbody reads (2.x)" in msg and "\n" not in msg
     import subprocess
 
     r = subprocess.run([*carbody, "info", str(tmp_path)], env=env, capture_output=True, text=True, timeout=60)
@@ -100,7 +100,7 @@ def test_a_newer_major_version_is_refused_in_one_line(tmp_path, env, carbody):
 def test_the_writer_writes_the_current_version(tmp_path, record_fast, simulated_config):
     closing, _ = record_fast(tmp_path / "s", 2.0, simulated_config(simulation={"waveform": "two-resonance"}))
     rec = Recording(tmp_path / "s")
-    assert rec.session["format_version"] == fmt.FORMAT_VERSION == "1.2"
+    assert rec.session["format_version"] == fmt.FORMAT_VERSION == "2.0"
     assert rec.closing_record == fmt.Closing.from_metadata(closing.to_metadata())
     assert rec.closing_record.queue_seconds == 5.0 and rec.closing_record.failure == ""
 
