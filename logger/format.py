@@ -51,7 +51,7 @@ from .proto import carbody_pb2 as pb
 #: /excitation/; closing keys failure, queue_seconds, queue_peak_s, live_view_*. (1 = 1.0.)
 #: 1.2: every metadata record carries its integrity check :data:`META_CHECK_KEY`.
 #: 2.0: ``AccelBlock.samples`` may hold the converter's integer codes (``AccelBlock.encoding``
-#: INT32_DELTA_SHUFFLED) with the channel's scaling in its metadata (:class:`Scaling`): a 1.x reader
+#: INT32_ZIGZAG_DELTA) with the channel's scaling in its metadata (:class:`Scaling`): a 1.x reader
 #: would read those bytes as float32, hence the major version.
 FORMAT_VERSION = "2.0"
 PROFILE = "carbody"
@@ -130,9 +130,9 @@ def event_kind_name(value: int) -> str:
 #: channel's unit (every 1.x file; imports and other loggers), or the converter's int32 codes,
 #: as differences, byte-shuffled (format 2.0; needs the channel's :class:`Scaling`).
 FLOAT32 = pb.FLOAT32
-INT32_DELTA_SHUFFLED = pb.INT32_DELTA_SHUFFLED
+INT32_ZIGZAG_DELTA = pb.INT32_ZIGZAG_DELTA
 #: The same in a channel's metadata (``sample_encoding``; absent = float32).
-ENCODING_NAMES = {FLOAT32: "float32", INT32_DELTA_SHUFFLED: "int32-delta-shuffled"}
+ENCODING_NAMES = {FLOAT32: "float32", INT32_ZIGZAG_DELTA: "int32-zigzag-delta"}
 
 
 def pack_samples(samples) -> bytes:
@@ -146,26 +146,37 @@ def unpack_samples(data: bytes) -> np.ndarray:
 
 
 def pack_codes(codes) -> bytes:
-    """Codes of one channel as an INT32_DELTA_SHUFFLED payload: the first code, then each code
-    minus the one before (int32, wrapping: lossless for every int32), little-endian and
-    byte-shuffled (the n lowest bytes, then the n second, third and highest bytes). The
-    differences of a signal sampled far above its content are small, and the shuffle puts their
-    nearly constant high bytes together for the chunk's zstd: 1.26 against 1.84 bytes per sample
-    (codes shuffled without differences) on the simulated train at 2 kS/s
-    (docs/recording-format.md, "Sample encoding")."""
+    """Codes of one channel as an INT32_ZIGZAG_DELTA payload: the first code, then each code
+    minus the one before (int32, wrapping: lossless for every int32), zigzag-mapped (0, −1, 1,
+    −2, … → 0, 1, 2, 3, …: a small difference of either sign has zero high bytes), as
+    little-endian uint32, byte-shuffled (the n lowest bytes, then the n second, third and
+    highest). The differences of a signal sampled far above its content are small, and the
+    shuffle puts their zero high bytes together for the chunk's zstd: 1.26 B/sample on the
+    simulated train at 2 kS/s against 1.84 for the codes shuffled alone, 1.49 against 1.65 on the
+    fake DAQ's 50 kS/s waveform, and zstd runs faster on it (docs/recording-format.md)."""
     c = np.ascontiguousarray(codes, dtype="<i4").reshape(-1)
     d = np.empty_like(c)
     if c.size:
         d[0] = c[0]
         np.subtract(c[1:], c[:-1], out=d[1:])
-    return d.view(np.uint8).reshape(-1, 4).T.tobytes()
+    z = (d << 1) ^ (d >> 31)
+    return z.view(np.uint8).reshape(-1, 4).T.tobytes()
+
+
+def _unzigzag_inplace(z: np.ndarray) -> np.ndarray:
+    """uint32 zigzag values → the int32 differences, in place (returned as an int32 view)."""
+    sign = z & np.uint32(1)
+    np.negative(sign, out=sign)  # 0 or 0xFFFFFFFF
+    z >>= np.uint32(1)
+    z ^= sign
+    return z.view(np.int32)
 
 
 def unpack_codes(data: bytes) -> np.ndarray:
-    """An INT32_DELTA_SHUFFLED payload as int32 codes (a new array)."""
+    """An INT32_ZIGZAG_DELTA payload as int32 codes (a new array)."""
     b = np.frombuffer(data, dtype=np.uint8)
-    d = np.ascontiguousarray(b.reshape(4, -1).T).view("<i4").reshape(-1)
-    return np.cumsum(d, dtype=np.int32)
+    z = np.ascontiguousarray(b.reshape(4, -1).T).view("<u4").reshape(-1)
+    return np.cumsum(_unzigzag_inplace(z), dtype=np.int32)
 
 
 @dataclass(frozen=True)
@@ -256,8 +267,8 @@ def _unknown_encoding(value: int):
 
 
 def block_codes(msg: "pb.AccelBlock") -> np.ndarray:
-    """The int32 codes of an INT32_DELTA_SHUFFLED block (exactly as the converter gave them)."""
-    if msg.encoding != INT32_DELTA_SHUFFLED:
+    """The int32 codes of an INT32_ZIGZAG_DELTA block (exactly as the converter gave them)."""
+    if msg.encoding != INT32_ZIGZAG_DELTA:
         raise ValueError("block_codes() of a block without codes (FLOAT32)")
     return unpack_codes(msg.samples)
 
@@ -269,14 +280,15 @@ def block_samples(msg: "pb.AccelBlock", scaling: "Scaling | None") -> np.ndarray
     enc = msg.encoding
     if enc == FLOAT32:
         return unpack_samples(msg.samples)
-    if enc == INT32_DELTA_SHUFFLED:
+    if enc == INT32_ZIGZAG_DELTA:
         return _need_scaling(scaling).values(unpack_codes(msg.samples))
     raise _unknown_encoding(enc)
 
 
 def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
-    """The codes of consecutive INT32_DELTA_SHUFFLED blocks, concatenated (see
+    """The codes of consecutive INT32_ZIGZAG_DELTA blocks, concatenated (see
     :func:`block_samples_many`): one join, one un-shuffle per run of equal-length blocks, the
+    zigzag undone, the
     first difference of each block made relative to the previous block's last code (that
     block's sum of differences), one cumulative sum."""
     payloads = [m.samples for m in msgs]
@@ -301,6 +313,10 @@ def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
         for g in range(0, b - a, group):
             for k in range(4):
                 dst[g:g + group, :, k] = planes[g:g + group, k, :]
+    step = 1 << 16
+    u = d.view(np.uint32)
+    for i in range(0, u.size, step):  # in cache-sized pieces
+        _unzigzag_inplace(u[i:i + step])
     nonempty = lengths > 0
     starts = offsets[:-1][nonempty]
     if starts.size > 1:
@@ -320,7 +336,7 @@ def block_samples_many(msgs: "typing.Sequence[pb.AccelBlock]", scaling: "Scaling
     encodings = {m.encoding for m in msgs}
     if encodings == {FLOAT32}:
         return np.frombuffer(b"".join([m.samples for m in msgs]), dtype="<f4")
-    if encodings == {INT32_DELTA_SHUFFLED}:
+    if encodings == {INT32_ZIGZAG_DELTA}:
         return _need_scaling(scaling).values(block_codes_many(msgs))
     bad = encodings - set(ENCODING_NAMES)
     if bad:
@@ -339,10 +355,10 @@ def encode_accel_block(
     speed_age_s: float,
     codes=None,
 ) -> bytes:
-    """One serialised AccelBlock: of ``codes`` (the converter's int codes: INT32_DELTA_SHUFFLED) when
+    """One serialised AccelBlock: of ``codes`` (the converter's int codes: INT32_ZIGZAG_DELTA) when
     given, else of ``samples`` (float32 in the channel's unit: FLOAT32)."""
     if codes is not None:
-        packed, encoding = pack_codes(codes), INT32_DELTA_SHUFFLED
+        packed, encoding = pack_codes(codes), INT32_ZIGZAG_DELTA
     else:
         packed, encoding = pack_samples(samples), FLOAT32
     msg = AccelBlock(
@@ -556,7 +572,7 @@ class ChannelChain(_Document):
     position_m: float = 0.0  # x along the carbody from its centre, m, positive forward
     axis: str = ""  # "z" vertical, "y" lateral, "x" longitudinal
     polarity: int = 0  # +1 positive reading = up / left / forward, -1 reversed
-    # Format 2.0: how the channel's blocks hold their samples ("float32", "int32-delta-shuffled"; ""
+    # Format 2.0: how the channel's blocks hold their samples ("float32", "int32-zigzag-delta"; ""
     # in 1.x files = float32) and, for codes, their scaling (:class:`Scaling`, once per part).
     sample_encoding: str = ""
     scale_coefficients: str = ""  # code → volts, ascending powers, comma-separated (repr floats)

@@ -32,7 +32,7 @@ import numpy as np
 
 from gps.events import EVENT_KINDS, SourceEvent  # noqa: F401  (re-exported)
 
-from .format import ENCODING_NAMES, INT32_DELTA_SHUFFLED, ChannelChain, Scaling
+from .format import ENCODING_NAMES, INT32_ZIGZAG_DELTA, ChannelChain, Scaling
 
 log = logging.getLogger(__name__)
 
@@ -157,7 +157,7 @@ def scaling_fields(scaling: Scaling | None) -> dict[str, object]:
     if scaling is None:
         return {}
     meta = scaling.to_metadata()
-    return {"sample_encoding": ENCODING_NAMES[INT32_DELTA_SHUFFLED], "scale_coefficients": meta["scale_coefficients"],
+    return {"sample_encoding": ENCODING_NAMES[INT32_ZIGZAG_DELTA], "scale_coefficients": meta["scale_coefficients"],
             "scale_volts_per_unit": float(scaling.volts_per_unit)}
 
 

@@ -88,9 +88,9 @@ def test_every_code_is_read_back_exactly_and_the_values_are_the_recorded_polynom
     assert rec.session["format_version"] == "2.0"
     for k, name in enumerate(rec.channels):
         assert rec.scaling(name) == SCALINGS[k]  # recorded once per part, exactly (repr floats)
-        assert rec.channel_metadata(name)["sample_encoding"] == "int32-delta-shuffled"
+        assert rec.channel_metadata(name)["sample_encoding"] == "int32-zigzag-delta"
         msgs = [fmt.AccelBlock.FromString(m.data) for _, m in iter_part(out / "part-0000.mcap", topics={fmt.accel_topic(name)})]
-        assert {m.encoding for m in msgs} == {fmt.INT32_DELTA_SHUFFLED}
+        assert {m.encoding for m in msgs} == {fmt.INT32_ZIGZAG_DELTA}
         codes = fmt.block_codes_many(msgs)
         assert codes.dtype == np.int32 and np.array_equal(codes, src.codes[k])  # every code, bulk
         assert np.array_equal(np.concatenate([fmt.block_codes(m) for m in msgs]), src.codes[k])  # and block by block
@@ -135,7 +135,7 @@ def test_the_mcap_library_and_rerun_read_the_codes(code_session):
         got = [dec for _, ch, _, dec in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
             topics=[fmt.accel_topic("c1")])]
     # Decoded through the schema embedded in the file (not our classes): codes intact.
-    assert type(got[0]).__name__ == "AccelBlock" and got[0].encoding == fmt.INT32_DELTA_SHUFFLED
+    assert type(got[0]).__name__ == "AccelBlock" and got[0].encoding == fmt.INT32_ZIGZAG_DELTA
     assert np.array_equal(np.concatenate([fmt.unpack_codes(m.samples) for m in got]), src.codes[1])
     rerun = str(Path(sys.executable).with_name("rerun"))
     r = subprocess.run([rerun, "mcap", "check", str(part)], capture_output=True, text=True, timeout=60)
