@@ -163,6 +163,21 @@ def pack_codes(codes) -> bytes:
     return z.view(np.uint8).reshape(-1, 4).T.tobytes()
 
 
+def pack_codes_rows(codes) -> list[bytes]:
+    """:func:`pack_codes` of every row of a (channels, n) array of codes, in one go (the
+    recorder's path: one set of NumPy operations per block of all channels)."""
+    c = np.ascontiguousarray(codes, dtype="<i4")
+    if c.ndim != 2:
+        raise ValueError("pack_codes_rows() takes a (channels, n) array")
+    d = np.empty_like(c)
+    if c.shape[1]:
+        d[:, 0] = c[:, 0]
+        np.subtract(c[:, 1:], c[:, :-1], out=d[:, 1:])
+    z = (d << 1) ^ (d >> 31)
+    planes = z.view(np.uint8).reshape(c.shape[0], c.shape[1], 4).transpose(0, 2, 1)
+    return [row.tobytes() for row in planes]
+
+
 def _unzigzag_inplace(z: np.ndarray) -> np.ndarray:
     """uint32 zigzag values → the int32 differences, in place (returned as an int32 view)."""
     sign = z & np.uint32(1)
@@ -354,10 +369,14 @@ def encode_accel_block(
     speed_mps: float,
     speed_age_s: float,
     codes=None,
+    codes_payload: bytes | None = None,
 ) -> bytes:
     """One serialised AccelBlock: of ``codes`` (the converter's int codes: INT32_ZIGZAG_DELTA) when
-    given, else of ``samples`` (float32 in the channel's unit: FLOAT32)."""
-    if codes is not None:
+    given (or ``codes_payload``, already packed by :func:`pack_codes_rows`), else of ``samples``
+    (float32 in the channel's unit: FLOAT32)."""
+    if codes_payload is not None:
+        packed, encoding = codes_payload, INT32_ZIGZAG_DELTA
+    elif codes is not None:
         packed, encoding = pack_codes(codes), INT32_ZIGZAG_DELTA
     else:
         packed, encoding = pack_samples(samples), FLOAT32

@@ -814,6 +814,7 @@ class Recorder:
             if abs(age) <= self.cfg.gps.max_speed_age_s:
                 valid, speed = True, self._speed[0]
         codes = b.codes if b.codes is not None and b.scaling is not None else None
+        payloads = fmt.pack_codes_rows(codes) if codes is not None else None
         for i, ch in enumerate(self._channels):
             # The converter's codes when the block's scaling is the one this part records for
             # the channel (format 2.0), else the float samples (a source without codes, or a
@@ -824,7 +825,7 @@ class Recorder:
                 first_sample_index=b.first_sample_index,
                 sample_rate_hz=b.sample_rate_hz,
                 samples=None if own else b.samples[i],
-                codes=codes[i] if own else None,  # type: ignore[index]
+                codes_payload=payloads[i] if own else None,  # type: ignore[index]
                 speed_valid=valid,
                 speed_mps=speed,
                 speed_age_s=age,
