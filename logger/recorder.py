@@ -819,13 +819,13 @@ class Recorder:
             # The converter's codes when the block's scaling is the one this part records for
             # the channel (format 2.0), else the float samples (a source without codes, or a
             # scaling that changed since the part began, e.g. another module after a recovery).
-            own = codes is not None and self._scalings[i] is not None and b.scaling[i] == self._scalings[i]  # type: ignore[index]
+            own = codes is not None and self._scalings[i] is not None and b.scaling[i] == self._scalings[i]
             data = fmt.encode_accel_block(
                 first_sample_time_ns=b.first_sample_time_ns,
                 first_sample_index=b.first_sample_index,
                 sample_rate_hz=b.sample_rate_hz,
                 samples=None if own else b.samples[i],
-                codes_payload=payloads[i] if own else None,  # type: ignore[index]
+                codes_payload=payloads[i] if own else None,
                 speed_valid=valid,
                 speed_mps=speed,
                 speed_age_s=age,
