@@ -23,6 +23,7 @@ from logger import RecordingError
 from logger.reader import Recording, load_channel
 from logger.recorder import Recorder
 from logger.simulate import SimulatedTrain, TwoResonanceWaveform
+from logger.sources import ni9233_scaling
 
 
 def _train(cfg, duration_s, fast=True):
@@ -222,8 +223,9 @@ def test_a_stalled_writer_drops_whole_blocks_as_exact_overflows_and_resumes(tmp_
                              bounce_damping=sim.bounce_damping, bending_damping=sim.bending_damping)
     t = np.arange(7 * 2000) / 2000.0
     want = np.concatenate([w.next_block(t[i:i + 200], profile.speed(t[i:i + 200]), profile.distance(t[i:i + 200]))[0]
-                           for i in range(0, 7 * 2000, 200)]).astype(np.float32)
-    assert np.array_equal(x, want[idx])
+                           for i in range(0, 7 * 2000, 200)])
+    scaling = ni9233_scaling(cfg.channels[0].sensitivity_mv_per_ms2 * 1e-3)  # the simulated converter's codes (2.0)
+    assert np.array_equal(x, scaling.values(scaling.quantise(want))[idx])
     assert float(read.closing["queue_peak_s"]) <= 1.0 + 0.1  # the bound (plus at most one block)
     assert read.closing["queue_seconds"] == "1.0"
 
