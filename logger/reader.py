@@ -675,9 +675,12 @@ class Recording:
     def scaling(self, channel: str, part: PartInfo | None = None) -> fmt.Scaling | None:
         """The channel's code scaling in ``part`` (default the first; format 2.0: recorded once per
         part), None for float samples; RecordingError in one line if malformed."""
+        key = fmt.META_CHANNEL_PREFIX + channel
         pi = part if part is not None else self.parts[0]
+        if key not in pi.metadata:  # a part whose channel record was lost: another part's copy
+            pi = next((q for q in self.parts if key in q.metadata), pi)
         try:
-            return fmt.ChannelChain.from_metadata(pi.metadata.get(fmt.META_CHANNEL_PREFIX + channel, {})).scaling
+            return fmt.ChannelChain.from_metadata(pi.metadata.get(key, {})).scaling
         except ValueError as exc:
             raise RecordingError(f"{pi.path}: channel {channel}: its scaling is malformed ({exc})") from None
 
