@@ -7,6 +7,7 @@ import json
 import math
 from typing import Any
 
+from . import RecordingError
 from . import format as fmt
 from .marks import BIDI_CONTROLS, escape_text
 from .reader import Recording
@@ -135,6 +136,14 @@ def _chain(rec: Recording, name: str) -> dict[str, Any]:
         except ValueError:
             rng = None
     out["range_ms2"] = rng
+    # Format 2.0: how the samples are stored, and the codes' scaling (null: float samples).
+    out["sample_encoding"] = meta.get("sample_encoding", "") or "float32"
+    try:
+        scaling = rec.scaling(name)
+    except RecordingError:
+        scaling = None
+    out["scale_coefficients"] = list(scaling.coefficients) if scaling else None
+    out["scale_volts_per_unit"] = scaling.volts_per_unit if scaling else None
     return out
 
 
@@ -175,6 +184,10 @@ def cmd_info(args) -> int:
         print(f"    sensor {k['sensor_model'] or 'unknown'} s/n {k['sensor_serial'] or '-'}, {sens}, calibrated {k['calibration_date'] or '-'}, "
               f"{rng}; module {k['module'] or '-'} s/n {k['module_serial'] or '-'} {k['physical_channel']}, "
               f"coupling {k['coupling'] or '-'} (corners {_g(k['ac_coupling_hz'])} / {_g(k['sensor_highpass_hz'])} Hz)")
+        if k["scale_coefficients"]:
+            poly = " + ".join(f"{c:.6g}" + ("" if j == 0 else "·code" if j == 1 else f"·code^{j}")
+                             for j, c in enumerate(k["scale_coefficients"]) if c) or "0"
+            print(f"    stored as converter codes ({k['sample_encoding']}): m/s² = ({poly} V) / {k['scale_volts_per_unit']:.6g} V/(m/s²)")
     g = info["gps"]
     print(f"  GPS: {g['fixes']} fixes, {g['valid_fixes']} valid, {g['with_speed']} with speed, {g['nmea_sentences']} NMEA lines")
     if info["events"]:
