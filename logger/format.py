@@ -165,17 +165,24 @@ def pack_codes(codes) -> bytes:
 
 def pack_codes_rows(codes) -> list[bytes]:
     """:func:`pack_codes` of every row of a (channels, n) array of codes, in one go (the
-    recorder's path: one set of NumPy operations per block of all channels)."""
+    recorder's path: one set of NumPy operations per block of all channels, in place, the
+    shuffle plane by plane)."""
     c = np.ascontiguousarray(codes, dtype="<i4")
     if c.ndim != 2:
         raise ValueError("pack_codes_rows() takes a (channels, n) array")
-    d = np.empty_like(c)
-    if c.shape[1]:
-        d[:, 0] = c[:, 0]
-        np.subtract(c[:, 1:], c[:, :-1], out=d[:, 1:])
-    z = (d << 1) ^ (d >> 31)
-    planes = z.view(np.uint8).reshape(c.shape[0], c.shape[1], 4).transpose(0, 2, 1)
-    return [row.tobytes() for row in planes]
+    nch, n = c.shape
+    z = np.empty_like(c)
+    if n:
+        z[:, 0] = c[:, 0]
+        np.subtract(c[:, 1:], c[:, :-1], out=z[:, 1:])
+    sign = z >> 31
+    np.left_shift(z, 1, out=z)
+    np.bitwise_xor(z, sign, out=z)
+    zb = z.view(np.uint8).reshape(nch, n, 4)
+    planes = np.empty((nch, 4, n), np.uint8)
+    for k in range(4):
+        planes[:, k, :] = zb[:, :, k]
+    return [planes[i].tobytes() for i in range(nch)]
 
 
 def _unzigzag_inplace(z: np.ndarray) -> np.ndarray:

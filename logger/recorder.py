@@ -364,6 +364,46 @@ class SignalWatch:
         return {f"signal_{v}": ",".join(n for n in self.names if v in self.ever[n]) for v in ("dead", "saturated")}
 
 
+#: zstd level of the parts' chunks. mcap 1.6's Writer has no level option and calls
+#: ``zstandard.compress`` (level 3); :func:`_chunk_level` points its module at a compressor of
+#: this level. Measured on 0.5-s chunks of codes (docs/recording-format.md): level 1 compresses
+#: 4 × 50 kS/s of the fake's waveform 1.55× faster than level 3 for 4.6 % more bytes (2 % on the
+#: simulated train at 2 kS/s). Any level is plain zstd for every reader.
+CHUNK_ZSTD_LEVEL = 1
+
+
+class _LevelledZstd:
+    """``zstandard`` as mcap's writer module uses it, with ``compress`` at a fixed level."""
+
+    def __init__(self, module, level: int):
+        self._module = module
+        self._compressor = module.ZstdCompressor(level=level)
+        self.level = level
+
+    def compress(self, data: bytes) -> bytes:
+        return self._compressor.compress(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._module, name)
+
+
+_CHUNK_LOCK = threading.Lock()
+
+
+def _chunk_level(level: int = CHUNK_ZSTD_LEVEL) -> None:
+    """Make mcap's writer compress chunks at ``level`` (idempotent; a later mcap that no longer
+    calls ``zstandard.compress`` from its writer module keeps its own level: only slower)."""
+    import mcap.writer as mw  # noqa: PLC0415
+
+    with _CHUNK_LOCK:
+        z = getattr(mw, "zstandard", None)
+        if z is None or getattr(z, "level", None) == level:
+            return
+        # One compressor object is not thread-safe: parts written from several threads (never
+        # in carbody: one writer thread) would need one each.
+        mw.zstandard = _LevelledZstd(getattr(z, "_module", z), level)
+
+
 class PartWriter:
     """One MCAP part. Created exclusively (never overwrites), metadata first, then messages.
 
@@ -373,6 +413,7 @@ class PartWriter:
 
     def __init__(self, path: Path, topics: list[str], header: Mapping[str, Mapping[str, str]], config_bytes: bytes):
         self.path = path
+        _chunk_level()
         self._file = open(path, "xb")  # "x": an existing part is never overwritten
         # The chunk size only bounds memory: chunks are normally closed by time (flush()).
         self._writer = Writer(self._file, chunk_size=8 * 1024 * 1024, compression=CompressionType.ZSTD)

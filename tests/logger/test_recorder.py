@@ -336,7 +336,12 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_read(session60, tmp_path):
     out, _, _ = session60
     data = bytearray((out / "part-0000.mcap").read_bytes())
     idx_full, x_full = load_channel(Recording(out), "carbody_mid_z")
-    data[len(data) // 2] ^= 0xFF  # one flipped bit pattern in the middle of the data section
+    from mcap.reader import SeekingReader
+
+    with open(out / "part-0000.mcap", "rb") as f:
+        chunks = SeekingReader(f).get_summary().chunk_indexes
+    mid = chunks[len(chunks) // 2]  # one flipped bit pattern inside a chunk in the middle of the data section
+    data[mid.chunk_start_offset + mid.chunk_length // 2] ^= 0xFF
     p = tmp_path / "damaged.mcap"
     p.write_bytes(bytes(data))
     rec = Recording(p)
