@@ -401,7 +401,7 @@ def _chunk_level(level: int = CHUNK_ZSTD_LEVEL) -> None:
             return
         # One compressor object is not thread-safe: parts written from several threads (never
         # in carbody: one writer thread) would need one each.
-        mw.zstandard = _LevelledZstd(getattr(z, "_module", z), level)
+        mw.zstandard = _LevelledZstd(getattr(z, "_module", z), level)  # type: ignore[assignment]
 
 
 class PartWriter:
