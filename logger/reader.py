@@ -105,7 +105,7 @@ class BlockRecord:
 @dataclass(frozen=True)
 class ChannelRun:
     """Consecutive blocks of one channel read from one chunk, contiguous in sample index and at
-    one rate, their samples decoded together (:func:`logger.format.unpack_samples_many`): the
+    one rate, their samples decoded together (:func:`logger.format.block_samples_many`): the
     bulk form of :class:`BlockRecord` (no object per block). Block k starts at
     ``samples[block_offsets[k]]``, its first sample taken at ``block_times_ns[k]``."""
 
@@ -123,9 +123,9 @@ class ChannelRun:
         return int(self.block_times_ns[k]) + int(round((pos - int(self.block_offsets[k])) * 1e9 / self.sample_rate_hz))
 
 
-def _runs(channel: str, payloads: list[bytes]) -> Iterator[ChannelRun]:
+def _runs(channel: str, payloads: list[bytes], scaling: fmt.Scaling | None) -> Iterator[ChannelRun]:
     """The runs of one chunk's blocks of one channel (a discontinuity in sample index or a
-    change of rate starts a new run)."""
+    change of rate starts a new run); ``scaling``: the channel's in this part (blocks of codes)."""
     parse = fmt.AccelBlock.FromString
     blocks: list = []
     counts: list[int] = []
@@ -134,20 +134,20 @@ def _runs(channel: str, payloads: list[bytes]) -> Iterator[ChannelRun]:
         m = parse(data)
         n = m.sample_count or len(m.samples) // 4
         if blocks and (m.first_sample_index != end or m.sample_rate_hz != rate):
-            yield from _run(channel, blocks, counts)
+            yield from _run(channel, blocks, counts, scaling)
             blocks, counts = [], []
         blocks.append(m)
         counts.append(n)
         end, rate = m.first_sample_index + n, m.sample_rate_hz
     if blocks:
-        yield from _run(channel, blocks, counts)
+        yield from _run(channel, blocks, counts, scaling)
 
 
-def _run(channel: str, blocks: list, counts: list[int]) -> Iterator[ChannelRun]:
-    x = fmt.unpack_samples_many([m.samples for m in blocks])
+def _run(channel: str, blocks: list, counts: list[int], scaling: fmt.Scaling | None) -> Iterator[ChannelRun]:
+    x = fmt.block_samples_many(blocks, scaling)
     if len(x) != sum(counts):  # a block whose sample_count does not match its samples: one run each
         for m in blocks:
-            xi = fmt.unpack_samples_many([m.samples])
+            xi = fmt.block_samples(m, scaling)
             yield ChannelRun(channel, m.first_sample_index, m.sample_rate_hz, xi, np.zeros(1, np.int64),
                              np.array([m.first_sample_time_ns], np.int64))
         return
@@ -531,11 +531,12 @@ def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[s
                              f"({size} bytes, no {fmt.META_SESSION} metadata)")
 
 
-def decode_block(topic: str, msg: Message) -> BlockRecord:
+def decode_block(topic: str, msg: Message, scaling: fmt.Scaling | None = None) -> BlockRecord:
+    """One block; ``scaling``: its channel's (:meth:`Recording.scaling`), needed for blocks of codes."""
     m = fmt.AccelBlock.FromString(msg.data)
     return BlockRecord(
         channel=topic[len(fmt.ACCEL_TOPIC_PREFIX):], log_time_ns=msg.log_time, first_sample_time_ns=m.first_sample_time_ns,
-        first_sample_index=m.first_sample_index, sample_rate_hz=m.sample_rate_hz, samples=fmt.unpack_samples(m.samples),
+        first_sample_index=m.first_sample_index, sample_rate_hz=m.sample_rate_hz, samples=fmt.block_samples(m, scaling),
         speed_valid=m.speed.valid, speed_mps=m.speed.speed_mps, speed_age_s=m.speed.age_s)
 
 
@@ -790,12 +791,25 @@ class Recording:
     def message_count(self, topic: str) -> int:
         return sum(p.message_counts.get(topic, 0) for p in self.parts)
 
+    def scaling(self, channel: str, part: PartInfo | None = None) -> fmt.Scaling | None:
+        """The channel's code scaling in ``part`` (default the first; format 2.0: recorded once per
+        part), None for float samples; RecordingError in one line if malformed."""
+        key = fmt.META_CHANNEL_PREFIX + channel
+        pi = part if part is not None else self.parts[0]
+        if key not in pi.metadata:  # a part whose channel record was lost: another part's copy
+            pi = next((q for q in self.parts if key in q.metadata), pi)
+        try:
+            return fmt.ChannelChain.from_metadata(pi.metadata.get(key, {})).scaling
+        except ValueError as exc:
+            raise RecordingError(f"{pi.path}: channel {channel}: its scaling is malformed ({exc})") from None
+
     def blocks(self, channel: str) -> Iterator[BlockRecord]:
         """The blocks of one channel in sample order, across parts."""
         topic = fmt.accel_topic(channel)
         for p in self.parts:
+            scaling = self.scaling(channel, p)
             for t, msg in iter_part(p.path, PartInfo(p.path), topics={topic}):
-                yield decode_block(t, msg)
+                yield decode_block(t, msg, scaling)
 
     def channel_runs(self, channel: str) -> Iterator[ChannelRun]:
         """The samples of one channel in sample order, across parts, in bulk: a
@@ -803,8 +817,9 @@ class Recording:
         The same samples, indices and times as :meth:`blocks`, without an object per block."""
         topic = fmt.accel_topic(channel)
         for p in self.parts:
+            scaling = self.scaling(channel, p)
             for batch in iter_part_batches(p.path, PartInfo(p.path), topics={topic}, raw=True, summary=p.summary):
-                yield from _runs(channel, [d for _, d in batch])
+                yield from _runs(channel, [d for _, d in batch], scaling)
 
     def gaps(self) -> list[EventRecord]:
         return [e for e in self.events if e.kind == "GAP"]

@@ -82,6 +82,15 @@ def _strings(mapping: Mapping[str, object]) -> dict[str, str]:
     return {str(k): v if isinstance(v, str) else json.dumps(v, default=str) for k, v in mapping.items()}
 
 
+def _channel_scaling(ch: ChannelDescriptor) -> fmt.Scaling | None:
+    """The code scaling a channel's descriptor records (None: its blocks are written as floats)."""
+    try:
+        return ch.scaling
+    except ValueError as exc:
+        log.warning("channel %s: its scaling is malformed (%s): its samples are written as float32", ch.name, exc)
+        return None
+
+
 class PartError(OSError):
     """A part could not be opened or written (disk or OS error): the recording ends cleanly."""
 
@@ -355,6 +364,46 @@ class SignalWatch:
         return {f"signal_{v}": ",".join(n for n in self.names if v in self.ever[n]) for v in ("dead", "saturated")}
 
 
+#: zstd level of the parts' chunks. mcap 1.6's Writer has no level option and calls
+#: ``zstandard.compress`` (level 3); :func:`_chunk_level` points its module at a compressor of
+#: this level. Measured on 0.5-s chunks of codes (docs/recording-format.md): level 1 compresses
+#: 4 × 50 kS/s of the fake's waveform 1.55× faster than level 3 for 4.6 % more bytes (2 % on the
+#: simulated train at 2 kS/s). Any level is plain zstd for every reader.
+CHUNK_ZSTD_LEVEL = 1
+
+
+class _LevelledZstd:
+    """``zstandard`` as mcap's writer module uses it, with ``compress`` at a fixed level."""
+
+    def __init__(self, module, level: int):
+        self._module = module
+        self._compressor = module.ZstdCompressor(level=level)
+        self.level = level
+
+    def compress(self, data: bytes) -> bytes:
+        return self._compressor.compress(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._module, name)
+
+
+_CHUNK_LOCK = threading.Lock()
+
+
+def _chunk_level(level: int = CHUNK_ZSTD_LEVEL) -> None:
+    """Make mcap's writer compress chunks at ``level`` (idempotent; a later mcap that no longer
+    calls ``zstandard.compress`` from its writer module keeps its own level: only slower)."""
+    import mcap.writer as mw  # noqa: PLC0415
+
+    with _CHUNK_LOCK:
+        z = getattr(mw, "zstandard", None)
+        if z is None or getattr(z, "level", None) == level:
+            return
+        # One compressor object is not thread-safe: parts written from several threads (never
+        # in carbody: one writer thread) would need one each.
+        mw.zstandard = _LevelledZstd(getattr(z, "_module", z), level)  # type: ignore[assignment]
+
+
 class PartWriter:
     """One MCAP part. Created exclusively (never overwrites), metadata first, then messages.
 
@@ -364,6 +413,7 @@ class PartWriter:
 
     def __init__(self, path: Path, topics: list[str], header: Mapping[str, Mapping[str, str]], config_bytes: bytes):
         self.path = path
+        _chunk_level()
         self._file = open(path, "xb")  # "x": an existing part is never overwritten
         # The chunk size only bounds memory: chunks are normally closed by time (flush()).
         self._writer = Writer(self._file, chunk_size=8 * 1024 * 1024, compression=CompressionType.ZSTD)
@@ -397,8 +447,21 @@ class PartWriter:
 
     def flush(self) -> None:
         """Finalise the chunk in progress and hand it to the OS (survives kill -9)."""
+        self._chunks_indexed = len(getattr(self._writer, "_Writer__chunk_indices", ()))
         self._writer.flush()
         self.chunks += 1
+
+    def chunk_on_disk(self) -> bool:
+        """After a failed :meth:`flush`: whether the chunk it finalised is nevertheless whole in
+        the file (the file reaches the end of that chunk's record, per the writer's chunk index)."""
+        indexes = getattr(self._writer, "_Writer__chunk_indices", None)  # mcap's Writer keeps them privately
+        if not indexes or len(indexes) <= getattr(self, "_chunks_indexed", len(indexes)):
+            return False
+        ci = indexes[-1]
+        try:
+            return os.fstat(self._file.fileno()).st_size >= ci.chunk_start_offset + ci.chunk_length
+        except (OSError, ValueError):
+            return False
 
     @property
     def file_bytes(self) -> int:
@@ -526,6 +589,7 @@ class Recorder:
         self._part: PartWriter | None = None
         self._part_index = -1
         self._channels: tuple[ChannelDescriptor, ...] = ()
+        self._scalings: tuple[fmt.Scaling | None, ...] = ()
         self._rate = 0.0
         self._next_index = 0
         self._first_time_ns: int | None = None
@@ -570,6 +634,7 @@ class Recorder:
             raise RecordingError(f"{out}: cannot create the session folder ({probe} is not writable)")
         self.accel.open()
         self._channels = tuple(self.accel.channels)
+        self._scalings = tuple(_channel_scaling(ch) for ch in self._channels)
         self._rate = float(self.accel.sample_rate_hz)
         self.queue.set_rate(self._rate)
         free = shutil.disk_usage(probe).free
@@ -789,12 +854,19 @@ class Recorder:
             age = (b.first_sample_time_ns - self._speed[1]) / 1e9
             if abs(age) <= self.cfg.gps.max_speed_age_s:
                 valid, speed = True, self._speed[0]
+        codes = b.codes if b.codes is not None and b.scaling is not None else None
+        payloads = fmt.pack_codes_rows(codes) if codes is not None else None
         for i, ch in enumerate(self._channels):
+            # The converter's codes when the block's scaling is the one this part records for
+            # the channel (format 2.0), else the float samples (a source without codes, or a
+            # scaling that changed since the part began, e.g. another module after a recovery).
+            own = codes is not None and self._scalings[i] is not None and b.scaling[i] == self._scalings[i]
             data = fmt.encode_accel_block(
                 first_sample_time_ns=b.first_sample_time_ns,
                 first_sample_index=b.first_sample_index,
                 sample_rate_hz=b.sample_rate_hz,
-                samples=b.samples[i],
+                samples=None if own else b.samples[i],
+                codes_payload=payloads[i] if own else None,
                 speed_valid=valid,
                 speed_mps=speed,
                 speed_age_s=age,
@@ -1074,7 +1146,14 @@ class Recorder:
     def _flush_part(self) -> None:
         """Flush the current part; what was counted until now is then on disk (the closing
         summary says what is on disk, not what was queued)."""
-        self._part.flush()
+        try:
+            self._part.flush()
+        except OSError:
+            # The chunk may be whole on disk although a later write of the flush failed (its
+            # message index, the stream's buffer): then its samples are on disk (recovery reads it).
+            if self._part.chunk_on_disk():
+                self._durable = (self._next_index, self.counters.lost_samples)
+            raise
         self._durable = (self._next_index, self.counters.lost_samples)
 
     def _rms_1s(self) -> float | None:
