@@ -143,6 +143,11 @@ class SpectrumGroup:
     # n_units × len(f), for the intervals' level factors; and per unit its run.
     units: np.ndarray | None = field(default=None, repr=False)
     unit_runs: np.ndarray | None = field(default=None, repr=False)
+    # The decimated samples of each contiguous run (rate ``series_fs``) and, per run, its
+    # members (sequence indices) in order: the data of the SSI-cov identification.
+    series: list[np.ndarray] | None = field(default=None, repr=False)
+    series_fs: float = 0.0
+    series_members: list[list] | None = field(default=None, repr=False)
 
     @property
     def df(self) -> float:
@@ -212,6 +217,9 @@ class LongSegments:
         self._covered_s = 0.0
         self._run_s = 0.0
         self.seconds = 0.0  # time spent in add() (the benchmark's cost of the long segments)
+        self._run_series: list[np.ndarray] = []  # decimated samples of the run in progress
+        self.series: list[np.ndarray] = []  # of each closed run (SSI-cov: 3 h at ~50 S/s is 4 MB)
+        self.series_members: list[list] = []
 
     @property
     def segment_s(self) -> float:
@@ -243,6 +251,8 @@ class LongSegments:
         if not contiguous:
             self.close_run()
         d = self._decimate(np.asarray(x, dtype=np.float64))
+        if len(d):
+            self._run_series.append(d)
         self._buf = np.concatenate([self._buf, d]) if len(self._buf) else d
         self._run_s += len(x) / self.fs_in
         if member is not None:
@@ -287,6 +297,10 @@ class LongSegments:
             self.runs.append(self._run_segments)
             self.covered.extend(self._members)
             self._covered_s += self._run_s
+        if self._run_series:
+            self.series.append(np.concatenate(self._run_series))
+            self.series_members.append(list(self._members))
+        self._run_series = []
         self._buf = np.zeros(0)
         self._tail = np.zeros(0)
         self._last = None
@@ -310,7 +324,8 @@ class LongSegments:
         # Welch's overlap correction, each pair of neighbours with its own correlation
         k_eff = n * n / (n + 2.0 * self._pair_rho)
         return SpectrumGroup(self.f.copy(), psd, k_eff, self.segment_s, n, self._covered_s,
-                             units=units, unit_runs=np.array(self.segment_runs))
+                             units=units, unit_runs=np.array(self.segment_runs), series=list(self.series),
+                             series_fs=self.fs, series_members=[list(m) for m in self.series_members])
 
 
 def long_segment_group(x: np.ndarray, fs: float, segment_s: float, fmax_hz: float) -> SpectrumGroup | None:
@@ -767,7 +782,7 @@ def intervals90(fit: "FitResult", j: int) -> tuple[tuple[float, float] | None, t
     fci = zci = None
     if math.isfinite(sf) and sf > 0 and q * sf < 0.5 * fn:
         fci = (fn - q * sf, fn + q * sf)
-    if math.isfinite(sz) and 0 < q * sz < 5.0:  # beyond a factor e⁵ either way the interval says nothing
+    if math.isfinite(sz) and 0 < q * sz < 5.0 and math.isfinite(z) and z > 0:  # beyond a factor e⁵ either way the interval says nothing
         zci = (z * math.exp(-q * sz), z * math.exp(q * sz))
     return fci, zci
 
@@ -834,6 +849,11 @@ def identify(f: np.ndarray, psds: np.ndarray, bands: list[tuple[float, float]], 
                 continue
             fn, z = fit.frequency_hz[j], fit.damping_ratio[j]
             fci = zci = None
+            if not (math.isfinite(z) and z > 0.002 * 1.05) or not math.isfinite(fn):
+                # ζ on its lower bound: a line (zero bandwidth), not a mode
+                modes[i] = Mode(lab, band, fn, None, None, None, False, "at_bound", METHOD, channels, "configured band", n,
+                                prominence_db=prom)
+                continue
             if fit.unresolved[j]:
                 modes[i] = Mode(lab, band, fn, None, None, None, True, None, METHOD, channels, "configured band", n,
                                 prominence_db=prom, damping_note="narrower than the resolution (Δf): damping not resolved")
@@ -927,3 +947,39 @@ def synthetic_modal_response(sample_rate_hz: float, duration_s: float, modes, *,
         y = signal.lfilter(b1, a, rng.standard_normal(n)) + signal.lfilter(b2, a, rng.standard_normal(n))
         out += amp * y / np.std(y)
     return out
+
+
+SSI_METHOD = ("SSI-cov (Peeters & De Roeck 1999) of the decimated contiguous clean runs, orders "
+              "stabilised, lines (ζ ≤ 0.002, kurtosis of a sinusoid, wheel orders, fixed lines) excluded; "
+              "90 % intervals by batch means over independent blocks (Student t, blocks − 1 dof)")
+REASONS.update({
+    "line": "the only stable candidate in the band is a line (no bandwidth, a sinusoid's kurtosis, a wheel order "
+            "k·V/(πD) or a fixed line): not a mode",
+    "at_bound": "the fitted damping sits on its bound: a line or an unresolved peak, not a mode",
+    "no_stable_pole": "no pole of the subspace model is stable across model orders in the band (absent or too weak)",
+})
+
+
+def identify_ssi(runs: list[np.ndarray], fs: float, bands: list[tuple[float, float]], labels: list[str],
+                 speeds: list[list[float | None]] | None, channels: tuple[str, ...], sequences: int,
+                 ) -> tuple[list[Mode], list[dict], dict]:
+    """The modes of the configured bands by SSI-cov on the decimated runs (processing.analysis.ssi),
+    as :class:`Mode`; also the lines found and a summary. Never raises: an unexpected failure
+    gives every mode ``fit_failed`` (and is logged)."""
+    import logging
+
+    from processing.analysis import ssi
+
+    try:
+        sm, lines, blocks = ssi.identify_session(runs, fs, bands, speeds)
+    except Exception:  # never lose the session's analysis to the identification
+        logging.getLogger(__name__).exception("SSI-cov identification failed")
+        return [Mode(lab, band, None, None, None, None, False, "fit_failed", SSI_METHOD, channels, "configured band",
+                     sequences) for lab, band in zip(labels, bands)], [], {}
+    modes = []
+    for lab, band, m in zip(labels, bands, sm):
+        modes.append(Mode(lab, band, m.frequency_hz, m.damping_ratio, m.frequency_ci, m.damping_ratio_ci, m.identified,
+                          m.reason, SSI_METHOD, channels, "configured band", sequences))
+    summary = {"blocks": len(blocks), "blocks_identified": {lab: m.blocks for lab, m in zip(labels, sm)},
+               "sample_rate_hz": fs}
+    return modes, lines, summary

@@ -722,6 +722,26 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
     import time
 
     t0 = time.perf_counter()
+    if long_group is not None and long_group.series and stack is not None:
+        # SSI-cov on the decimated contiguous clean runs (docs/analysis.md, "Modes")
+        speed_of = {s.index: s.speed_kmh for s in sequences}
+        per_s = max(1, int(round(cfg.sequence_s)))
+        speeds = [[speed_of.get(m) for m in members for _ in range(per_s)] for members in (long_group.series_members or [])]
+        modes, lines, summary = modal.identify_ssi(long_group.series, long_group.series_fs,
+                                                   [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES), speeds,
+                                                   channels, len(used))
+        identify_s = time.perf_counter() - t0
+        for m in modes:
+            m.naming = "configured band (one vertical channel)" if len(channels) == 1 else m.naming
+        info = {"method": modal.SSI_METHOD, "sequences_used": len(used),
+                "duration_used_s": float(sum(s.duration_s for s in used)),
+                "excluded_flags": list(MODAL_EXCLUDED_FLAGS) if not cfg.include_flagged else [],
+                "naming": modes[0].naming if modes else "", "reasons": dict(modal.REASONS),
+                "min_prominence_db": cfg.min_prominence_db, "frequencies_hz": freqs,
+                "pooled_psd": stack.mean(axis=0), "fit": None, "lines": lines, "ssi": summary,
+                "used_start_indices": [s.start_sample_index for s in used],
+                "spectra": [g.summary() for g in spectra], "long_group": long_group, "identify_s": identify_s}
+        return modes, info
     modes, fit, pooled = modal.identify(freqs, stack, [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES),
                                         cfg.df_hz, min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels,
                                         spectra=spectra or None, segments_per_psd=segments_per_psd)
