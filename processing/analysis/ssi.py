@@ -33,7 +33,7 @@ import numpy as np
 
 #: Block rows of the Toeplitz matrix, in seconds of lag: at least two periods of the lowest
 #: band edge (0.8 Hz) and long enough for the colour of the excitation.
-LAG_S = 2.5
+LAG_S = 1.0
 #: Model orders (states) scanned for the stabilisation diagram.
 ORDERS = tuple(range(8, 49, 4))
 #: Stability: relative change in f, and in ζ, between consecutive orders.
@@ -60,6 +60,13 @@ MIN_BLOCK_SHARE = 0.5
 #: averaged), within this relative distance.
 NEAR_REL = 0.05
 ZETA_MAX = 0.5
+#: Batch means of ζ itself (False) or of log ζ (True: a geometric mean, low by ≈ σ²/2 of the
+#: blocks' log ζ).
+ZETA_LOG = False
+#: The point estimate from the pooled correlations (all blocks) rather than the blocks' mean.
+POINT_POOLED = True
+#: Pool every block's correlations (True), or only the blocks where the mode was found alone.
+POOL_ALL = True
 
 
 @dataclass
@@ -192,13 +199,15 @@ class BlockResult:
     lines: list[tuple[float, int | None]] = field(default_factory=list)
 
 
-def identify_block(y: np.ndarray, fs: float, bands, speed_kmh: float | None, rows: int | None = None,
+def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | None, rows: int | None = None,
                    r: np.ndarray | None = None, near: list[float | None] | None = None) -> BlockResult:
     """The modes in ``bands`` of one block (SSI-cov, stabilisation, lines excluded); ``r`` its
     correlations when already computed, ``near`` the session's frequency per band."""
     rows = rows or int(round(LAG_S * fs))
-    rows = min(rows, max(len(y) // 8, 4))
+    if y is not None:
+        rows = min(rows, max(len(y) // 8, 4))
     if r is None:
+        assert y is not None
         r = correlations(y, 2 * rows + 1)
     fs_out, zs, reasons = [], [], []
     lines: list[tuple[float, int | None]] = []
@@ -224,7 +233,7 @@ def identify_block(y: np.ndarray, fs: float, bands, speed_kmh: float | None, row
         why = None
         if order is not None or fixed_line(f):
             why = "line"
-        elif kurtosis_at(y, fs, f, z) < LINE_KURTOSIS:
+        elif y is not None and kurtosis_at(y, fs, f, z) < LINE_KURTOSIS:
             why = "line"
         if why:
             lines.append((f, order))
@@ -283,6 +292,42 @@ def batch_means(vals: list[float], log: bool) -> tuple[float, tuple[float, float
     return m, (m - h, m + h)
 
 
+def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: float | None, nt: int) -> SessionMode:
+    """The mode from the correlations of the blocks ``got`` (where it was identified) pooled, and
+    its 90 % intervals by the delete-one-block jackknife (the estimate is a smooth function of
+    the pooled correlations, which are means over independent blocks): var = (B−1)/B Σ(θ₋ᵢ − θ̄)²,
+    Student t with B − 1 dof (Efron & Stein 1981; batch means over blocks)."""
+    from scipy import stats
+
+    R = np.array([rs[k] for k in got])
+    w = np.array([ns[k] for k in got], float)
+    tot = (R * w[:, None]).sum(axis=0)
+    B = len(got)
+
+    def est(r):
+        f, z, _, _ = pick(ssi_cov(r, fs, rows), band, near)
+        return f, z
+
+    f0, z0 = est(tot / w.sum())
+    if f0 is None or z0 is None:
+        return SessionMode(None, None, None, None, False, "no_stable_pole", B, nt)
+    fj, zj = [], []
+    for k in range(B):
+        fk, zk = est((tot - R[k] * w[k]) / (w.sum() - w[k]))
+        if fk is not None and zk is not None:
+            fj.append(fk)
+            zj.append(zk)
+    if len(fj) < max(MIN_BLOCKS, B - 1):  # a replicate that loses the mode: the estimate is not stable
+        return SessionMode(f0, z0, None, None, False, "no_interval", B, nt)
+    q = float(stats.t.ppf(0.95, B - 1))
+    sf = math.sqrt((B - 1) / B * float(np.sum((np.array(fj) - np.mean(fj)) ** 2)) * B / len(fj))
+    lz = np.log(zj)
+    sz = math.sqrt((B - 1) / B * float(np.sum((lz - np.mean(lz)) ** 2)) * B / len(fj))
+    if not (sf > 0 and sz > 0 and math.isfinite(sf) and math.isfinite(sz)) or q * sz > 5.0:
+        return SessionMode(f0, z0, None, None, False, "no_interval", B, nt)
+    return SessionMode(f0, z0, (f0 - q * sf, f0 + q * sf), (z0 * math.exp(-q * sz), z0 * math.exp(q * sz)), True, None, B, nt)
+
+
 def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list[float | None]] | None = None,
                      ) -> tuple[list[SessionMode], list[dict], list[BlockResult]]:
     """Identify each band's mode on the decimated runs ``runs`` (fs S/s); ``speeds[j]`` gives
@@ -293,6 +338,7 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
     rows = int(round(LAG_S * fs))
     results: list[BlockResult] = []
     rs, vs, ys = [], [], []
+    ns: list[int] = []
     for j, a, b in blocks:
         v = None
         if speeds is not None and j < len(speeds) and speeds[j]:
@@ -300,10 +346,11 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
             v = float(np.mean(sv)) if sv else None
         ys.append(runs[j][a:b])
         rs.append(correlations(ys[-1], 2 * rows + 1))
+        ns.append(b - a)
         vs.append(v)
     session = None
     if rs:
-        r_all = np.mean(rs, axis=0)
+        r_all = np.average(rs, axis=0, weights=ns)
         try:
             session = identify_block(np.concatenate(ys), fs, bands, None, rows, r=r_all)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
@@ -315,27 +362,24 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             results.append(BlockResult([None] * nb_bands, [None] * nb_bands, ["fit_failed"] * nb_bands, v))
     modes = []
+    nt = len(results)
     for i in range(nb_bands):
-        fv = [r.f[i] for r in results if r.f[i] is not None]
-        zv = [r.z[i] for r in results if r.z[i] is not None]
-        nt = len(results)
+        got = [k for k, r in enumerate(results) if r.f[i] is not None]
         if nt < MIN_BLOCKS:
-            modes.append(SessionMode(None, None, None, None, False, "too_few_sequences", len(fv), nt))
+            modes.append(SessionMode(None, None, None, None, False, "too_few_sequences", len(got), nt))
             continue
         if session is not None and session.f[i] is None:
             modes.append(SessionMode(None, None, None, None, False, session.reasons[i] or "no_stable_pole", 0, nt))
             continue
-        if len(fv) < max(MIN_BLOCKS, MIN_BLOCK_SHARE * nt):
-            rs = [r.reasons[i] for r in results if r.reasons[i]]
-            reason = max(set(rs), key=rs.count) if rs else "no_stable_pole"
-            modes.append(SessionMode(None, None, None, None, False, reason, len(fv), nt))
+        if len(got) < max(MIN_BLOCKS, MIN_BLOCK_SHARE * nt):
+            rsn = [r.reasons[i] for r in results if r.reasons[i]]
+            reason = max(set(rsn), key=rsn.count) if rsn else "no_stable_pole"
+            modes.append(SessionMode(None, None, None, None, False, reason, len(got), nt))
             continue
-        f, fci = batch_means(fv, False)
-        z, zci = batch_means(zv, True)
-        if fci is None or zci is None:
-            modes.append(SessionMode(f, z, None, None, False, "no_interval", len(fv), nt))
-            continue
-        modes.append(SessionMode(f, z, fci, zci, True, None, len(fv), nt))
+        # Pooled: every block (measured: pooling only the blocks where the mode was found on its
+        # own selects the blocks where it looks narrowest, ζ −14 to −17 % on the generators)
+        pool = list(range(nt)) if POOL_ALL else got
+        modes.append(_pooled_jackknife(rs, ns, pool, fs, bands[i], rows, session.f[i] if session else None, nt))
     lines: dict[tuple[float, int | None], int] = {}
     for r in results:
         for lf, k in r.lines:
