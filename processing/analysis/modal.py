@@ -951,7 +951,7 @@ def synthetic_modal_response(sample_rate_hz: float, duration_s: float, modes, *,
 
 SSI_METHOD = ("SSI-cov (Peeters & De Roeck 1999) of the decimated contiguous clean runs, orders "
               "stabilised, lines (ζ ≤ 0.002, kurtosis of a sinusoid, wheel orders, fixed lines) excluded; "
-              "90 % intervals by batch means over independent blocks (Student t, blocks − 1 dof)")
+              "90 % intervals by the delete-one-block jackknife over independent blocks (Student t, blocks − 1 dof)")
 REASONS.update({
     "line": "the only stable candidate in the band is a line (no bandwidth, a sinusoid's kurtosis, a wheel order "
             "k·V/(πD) or a fixed line): not a mode",

@@ -81,7 +81,7 @@ def test_json_modes_and_mode_fields(model_analysis):
     d = json.loads(json.dumps(model_analysis.to_json(), allow_nan=True))
     assert [m["name"] for m in d["modes"]] == ["bounce", "bending"]
     for m in d["modes"]:
-        assert m["method"] == modal.METHOD and len(m["damping_ratio_ci"]) == 2 and len(m["frequency_ci"]) == 2
+        assert m["method"] == modal.SSI_METHOD and len(m["damping_ratio_ci"]) == 2 and len(m["frequency_ci"]) == 2
     reasons = set(d["modal"]["reasons"])
     for row in d["sequences"] + d["bins"]:
         for name in ("bounce", "bending"):

@@ -1,0 +1,74 @@
+"""SSI-cov session identification (processing.analysis.ssi): lines, absent, weak, line-only and
+white-noise sessions never raise and say why a mode is not identified; the found mode's interval
+holds its truth. The generator is the study's (a), modal superposition with coloured,
+speed-dependent input through the bogies' geometric filter (tests/processing/analysis/modal_generators.py)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+
+sys.path.insert(0, str(Path(__file__).parent))
+import modal_generators as gen  # noqa: E402
+
+from processing.analysis import modal, ssi  # noqa: E402
+
+BANDS = [(0.8, 2.5), (6.0, 12.0)]
+FS = 200.0  # generated; decimated ×4 to 50 S/s, the rate the analysis's long segments give
+
+
+def _identify(runs, speeds):
+    d = [signal.resample_poly(r, 1, 4) for r in runs]
+    sp = [[v] * int(len(r) / 50.0 + 1) for r, v in zip(d, speeds)]
+    return ssi.identify_session(d, 50.0, BANDS, sp)
+
+
+def test_sinusoid_and_gaussian_kurtosis():
+    """A sinusoid's band-passed kurtosis is 1.5, a Gaussian response's 3 (Brincker & Ventura §10.3)."""
+    t = np.arange(200000) / 50.0  # 4000 s: a 0.7-Hz band gives ~2800 independent values, sd of kurtosis ≈ 0.1
+    assert ssi.kurtosis_at(np.sin(2 * math.pi * 7.0 * t), 50.0, 7.0, 0.01) == pytest.approx(1.5, abs=0.05)
+    y = np.random.default_rng(1).standard_normal(len(t))
+    assert ssi.kurtosis_at(y, 50.0, 7.0, 0.01) == pytest.approx(3.0, abs=0.3)
+
+
+def test_wheel_order():
+    """k·V/(πD): 120 km/h on 0.92-m wheels is 11.53 Hz per order."""
+    f1 = 120 / 3.6 / (math.pi * 0.92)
+    assert ssi.wheel_order(2 * f1, 120.0) == 2
+    assert ssi.wheel_order(1.5 * f1, 120.0) is None
+    assert ssi.wheel_order(f1, None) is None
+
+
+def test_absent_bending_with_line_is_not_identified_and_bounce_unaffected():
+    """Bending absent, a narrow 7 Hz line in its band: bending not identified (a reason), the
+    bounce found with an interval that holds 1.75 Hz (the old fit called the line a mode, ζ 0.002)."""
+    runs, sp, _ = gen.superposition(3, duration_s=1800.0, fs=FS, bending_gain=0.0, line_hz=7.0, mains=False)
+    modes, lines, _ = _identify(runs, sp)
+    assert not modes[1].identified and modes[1].reason in ("line", "no_stable_pole", "no_interval")
+    assert modes[0].identified and modes[0].frequency_ci[0] <= 1.75 <= modes[0].frequency_ci[1]
+    assert any(ln["frequency_hz"] is not None and abs(ln["frequency_hz"] - 7.0) < 0.15 for ln in lines), lines
+
+
+def test_white_noise_and_line_only_sessions_identify_nothing():
+    """Sensor noise alone, or noise plus lines and wheel orders: nothing identified, no exception."""
+    rng = np.random.default_rng(5)
+    t = np.arange(int(1200 * FS)) / FS
+    noise = [0.01 * rng.standard_normal(len(t))]
+    modes, _, _ = _identify(noise, [100.0])
+    assert [m.identified for m in modes] == [False, False] and all(m.reason for m in modes)
+    lines = [0.01 * rng.standard_normal(len(t)) + 0.05 * np.sin(2 * math.pi * 1.6 * t) + 0.05 * np.sin(2 * math.pi * 7.3 * t)]
+    modes, found, _ = _identify(lines, [100.0])
+    assert [m.identified for m in modes] == [False, False] and all(m.reason for m in modes)
+
+
+def test_short_empty_and_nan_inputs_do_not_raise():
+    assert all(m.reason == "too_few_sequences" for m in _identify([np.zeros(1000)], [50.0])[0])
+    assert all(not m.identified for m in ssi.identify_session([], 50.0, BANDS)[0])
+    bad = [np.full(int(900 * 50), np.nan)]
+    out = modal.identify_ssi(bad, 50.0, BANDS, ["bounce", "bending"], None, ("c",), 45)[0]
+    assert all(not m.identified and m.reason for m in out)
