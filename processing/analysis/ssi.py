@@ -95,15 +95,25 @@ def ssi_cov(r: np.ndarray, fs: float, rows: int, orders=ORDERS) -> list[Poles]:
     idx = i + np.arange(i)[:, None] - np.arange(i)[None, :]  # T[a, b] = R_{i + a − b}
     T = r[idx]
     U, s, _ = np.linalg.svd(T)
+    # A = pinv(O↑) O↓ with O = U_n S_n^½ is similar (S_n^½) to M_n = pinv(U↑_n) U↓_n, and
+    # U↑ (U without its last row) has U↑ᵀU↑ = I − u uᵀ (u: that row): pinv(U↑_n) =
+    # (I + u uᵀ/(1 − uᵀu)) U↑_nᵀ (Sherman–Morrison), so one product P = U↑ᵀU↓ serves every order.
+    nmax = min(max(orders), i - 1)
+    Uu, Ud = U[:-1, :nmax], U[1:, :nmax]
+    P = Uu.T @ Ud
+    last = U[-1, :nmax]
+    top = U[0, :nmax]
+    UtT = U[:, :nmax].T @ T[:, i - 1]  # T[:, i−1] = (R_1 … R_i) = O G
     out = []
     for n in orders:
-        if n >= i or s[n - 1] <= 0:
+        if n > nmax or s[n - 1] <= 0:
             break
-        O = U[:, :n] * np.sqrt(s[:n])
-        A = np.linalg.lstsq(O[:-1], O[1:], rcond=None)[0]
-        G = np.linalg.lstsq(O, T[:, i - 1], rcond=None)[0]  # T[:, i−1] = (R_1 … R_i) = O G
-        mu, psi = np.linalg.eig(A)
-        cg = np.abs((O[0] @ psi) * np.linalg.solve(psi, G.astype(complex)))
+        u = last[:n]
+        Pn = P[:n, :n]
+        M = Pn + np.outer(u, u @ Pn) / (1.0 - float(u @ u))
+        mu, phi = np.linalg.eig(M)
+        # modal contributions to the correlations: c_m g_m with c = U[0] Φ, g = Φ⁻¹ U_nᵀ T[:, i−1]
+        cg = np.abs((top[:n] @ phi) * np.linalg.solve(phi, UtT[:n].astype(complex)))
         keep = (mu.imag > 0) & (np.abs(mu) > 0)
         lam = np.log(mu[keep]) * fs
         f = np.abs(lam) / (2 * np.pi)
@@ -292,11 +302,13 @@ def batch_means(vals: list[float], log: bool) -> tuple[float, tuple[float, float
     return m, (m - h, m + h)
 
 
-def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: float | None, nt: int) -> SessionMode:
+def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: float | None, nt: int,
+                      cache: dict | None = None) -> SessionMode:
     """The mode from the correlations of the blocks ``got`` (where it was identified) pooled, and
     its 90 % intervals by the delete-one-block jackknife (the estimate is a smooth function of
     the pooled correlations, which are means over independent blocks): var = (B−1)/B Σ(θ₋ᵢ − θ̄)²,
-    Student t with B − 1 dof (Efron & Stein 1981; batch means over blocks)."""
+    Student t with B − 1 dof (Efron & Stein 1981; batch means over blocks). ``cache`` shares
+    the replicates' poles between the bands (same blocks, same correlations)."""
     from scipy import stats
 
     R = np.array([rs[k] for k in got])
@@ -304,16 +316,22 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
     tot = (R * w[:, None]).sum(axis=0)
     B = len(got)
 
-    def est(r):
-        f, z, _, _ = pick(ssi_cov(r, fs, rows), band, near)
+    def est(key, r):
+        if cache is None or key not in cache:
+            poles = ssi_cov(r, fs, rows)
+            if cache is not None:
+                cache[key] = poles
+        else:
+            poles = cache[key]
+        f, z, _, _ = pick(poles, band, near)
         return f, z
 
-    f0, z0 = est(tot / w.sum())
+    f0, z0 = est(("all",), tot / w.sum())
     if f0 is None or z0 is None:
         return SessionMode(None, None, None, None, False, "no_stable_pole", B, nt)
     fj, zj = [], []
     for k in range(B):
-        fk, zk = est((tot - R[k] * w[k]) / (w.sum() - w[k]))
+        fk, zk = est(("without", got[k]), (tot - R[k] * w[k]) / (w.sum() - w[k]))
         if fk is not None and zk is not None:
             fj.append(fk)
             zj.append(zk)
@@ -352,7 +370,7 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
     if rs:
         r_all = np.average(rs, axis=0, weights=ns)
         try:
-            session = identify_block(np.concatenate(ys), fs, bands, None, rows, r=r_all)
+            session = identify_block(None, fs, bands, None, rows, r=r_all)  # (kurtosis: per block)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             session = None
     near = session.f if session is not None else [None] * nb_bands
@@ -363,6 +381,7 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
             results.append(BlockResult([None] * nb_bands, [None] * nb_bands, ["fit_failed"] * nb_bands, v))
     modes = []
     nt = len(results)
+    cache: dict = {}
     for i in range(nb_bands):
         got = [k for k, r in enumerate(results) if r.f[i] is not None]
         if nt < MIN_BLOCKS:
@@ -379,7 +398,8 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
         # Pooled: every block (measured: pooling only the blocks where the mode was found on its
         # own selects the blocks where it looks narrowest, ζ −14 to −17 % on the generators)
         pool = list(range(nt)) if POOL_ALL else got
-        modes.append(_pooled_jackknife(rs, ns, pool, fs, bands[i], rows, session.f[i] if session else None, nt))
+        modes.append(_pooled_jackknife(rs, ns, pool, fs, bands[i], rows, session.f[i] if session else None, nt,
+                                       cache if POOL_ALL else None))
     lines: dict[tuple[float, int | None], int] = {}
     for r in results:
         for lf, k in r.lines:
