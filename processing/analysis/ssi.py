@@ -37,8 +37,8 @@ LAG_S = 1.0
 #: Model orders (states) scanned for the stabilisation diagram.
 ORDERS = tuple(range(8, 49, 4))
 #: Stability: relative change in f, and in ζ, between consecutive orders.
-STAB_DF = 0.01
-STAB_DZ = 0.10
+STAB_DF = 0.02
+STAB_DZ = 0.30
 #: A pole with ζ at or below this is a line (a sinusoid, zero bandwidth), never a mode.
 LINE_ZETA = 0.002
 #: Kurtosis of the band-passed signal below which the group is a sinusoid (1.5) rather than
