@@ -219,7 +219,9 @@ def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | No
     if r is None:
         assert y is not None
         r = correlations(y, 2 * rows + 1)
-    fs_out, zs, reasons = [], [], []
+    fs_out: list[float | None] = []
+    zs: list[float | None] = []
+    reasons: list[str | None] = []
     lines: list[tuple[float, int | None]] = []
     if not np.all(np.isfinite(r)) or r[0] <= 0:
         return BlockResult([None] * len(bands), [None] * len(bands), ["no_spectrum"] * len(bands), speed_kmh)
@@ -263,7 +265,7 @@ def split_blocks(runs: list[np.ndarray], fs: float, block_min_s: float = BLOCK_M
     at most max_blocks (longer blocks when the session is long)."""
     total = sum(len(r) for r in runs) / fs
     blk = max(block_min_s, total / max_blocks)
-    out = []
+    out: list[tuple[int, int, int]] = []
     for j, r in enumerate(runs):
         nb = int(len(r) / fs // blk)
         if nb < 1:
@@ -373,7 +375,7 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
             session = identify_block(None, fs, bands, None, rows, r=r_all)  # (kurtosis: per block)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             session = None
-    near = session.f if session is not None else [None] * nb_bands
+    near: list[float | None] = list(session.f) if session is not None else [None] * nb_bands
     for y, r, v in zip(ys, rs, vs):
         try:
             results.append(identify_block(y, fs, bands, v, rows, r=r, near=near))
@@ -401,8 +403,8 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
         modes.append(_pooled_jackknife(rs, ns, pool, fs, bands[i], rows, session.f[i] if session else None, nt,
                                        cache if POOL_ALL else None))
     lines: dict[tuple[float, int | None], int] = {}
-    for r in results:
-        for lf, k in r.lines:
+    for br in results:
+        for lf, k in br.lines:
             key = (round(lf, 1) if k is None else 0.0, k)
             lines[key] = lines.get(key, 0) + 1
     found = [{"frequency_hz": None if k is not None else lf, "wheel_order": k, "blocks": n}

@@ -72,3 +72,17 @@ def test_short_empty_and_nan_inputs_do_not_raise():
     bad = [np.full(int(900 * 50), np.nan)]
     out = modal.identify_ssi(bad, 50.0, BANDS, ["bounce", "bending"], None, ("c",), 45)[0]
     assert all(not m.identified and m.reason for m in out)
+
+
+def test_weak_bending_is_either_not_identified_or_honest():
+    """Bending at 1/30 of its level (below the lines and wheel orders in its band): not identified
+    with a reason, or identified with an interval holding 8.45 Hz — never a line or order named
+    bending (the old fit gave 11.57 Hz, the first wheel order at 120 km/h)."""
+    runs, sp, _ = gen.superposition(4, duration_s=1800.0, fs=FS, bending_gain=1 / 30, mains=False)
+    modes, _, _ = _identify(runs, sp)
+    b = modes[1]
+    assert modes[0].identified
+    if b.identified:
+        assert b.frequency_ci[0] <= 8.45 <= b.frequency_ci[1], b
+    else:
+        assert b.reason in ("line", "no_stable_pole", "no_interval"), b
