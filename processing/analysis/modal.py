@@ -962,7 +962,7 @@ REASONS.update({
 
 def identify_ssi(runs: list[np.ndarray], fs: float, bands: list[tuple[float, float]], labels: list[str],
                  speeds: list[list[float | None]] | None, channels: tuple[str, ...], sequences: int,
-                 ) -> tuple[list[Mode], list[dict], dict]:
+                 df: float = 0.1) -> tuple[list[Mode], list[dict], dict]:
     """The modes of the configured bands by SSI-cov on the decimated runs (processing.analysis.ssi),
     as :class:`Mode`; also the lines found and a summary. Never raises: an unexpected failure
     gives every mode ``fit_failed`` (and is logged)."""
@@ -978,8 +978,15 @@ def identify_ssi(runs: list[np.ndarray], fs: float, bands: list[tuple[float, flo
                      sequences) for lab, band in zip(labels, bands)], [], {}
     modes = []
     for lab, band, m in zip(labels, bands, sm):
-        modes.append(Mode(lab, band, m.frequency_hz, m.damping_ratio, m.frequency_ci, m.damping_ratio_ci, m.identified,
-                          m.reason, SSI_METHOD, channels, "configured band", sequences))
+        mode = Mode(lab, band, m.frequency_hz, m.damping_ratio, m.frequency_ci, m.damping_ratio_ci, m.identified,
+                    m.reason, SSI_METHOD, channels, "configured band", sequences)
+        if m.identified and m.frequency_hz and m.damping_ratio:
+            # what the mode alone can stand in its band on the sequences' Δf (its pole pair seen in
+            # velocity: a1 only), for the tracking's prominence (a broad bounce never stands 10 dB)
+            grid = np.arange(0.0, band[1] + 2 * df, df)
+            mode.shape_prominence_db = shape_prominence_db(grid, np.array([m.frequency_hz, math.log(m.damping_ratio), 0.0, 1.0, 0.0]),
+                                                           band, df)
+        modes.append(mode)
     summary = {"blocks": len(blocks), "blocks_identified": {lab: m.blocks for lab, m in zip(labels, sm)},
                "sample_rate_hz": fs}
     return modes, lines, summary

@@ -729,7 +729,7 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
         speeds = [[speed_of.get(m) for m in members for _ in range(per_s)] for members in (long_group.series_members or [])]
         modes, lines, summary = modal.identify_ssi(long_group.series, long_group.series_fs,
                                                    [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES), speeds,
-                                                   channels, len(used))
+                                                   channels, len(used), cfg.df_hz)
         identify_s = time.perf_counter() - t0
         for m in modes:
             m.naming = "configured band (one vertical channel)" if len(channels) == 1 else m.naming

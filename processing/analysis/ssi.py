@@ -67,6 +67,9 @@ ZETA_LOG = False
 POINT_POOLED = True
 #: Pool every block's correlations (True), or only the blocks where the mode was found alone.
 POOL_ALL = True
+#: Pool the blocks' correlations divided by each block's r.m.s. (weight ∝ r.m.s.) instead of as
+#: they are (weight ∝ variance).
+NORMALISE = False
 
 
 @dataclass
@@ -365,7 +368,14 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
             sv = [s for s in speeds[j][int(a / fs):int(b / fs) + 1] if s is not None]
             v = float(np.mean(sv)) if sv else None
         ys.append(runs[j][a:b])
-        rs.append(correlations(ys[-1], 2 * rows + 1))
+        rk = correlations(ys[-1], 2 * rows + 1)
+        # weighted by the block's variance (NORMALISE off). Measured on the study's generators
+        # (50 seeds each): equal weights (r/r₀) gave bending +0.046 Hz, ζ +10.7 % (the slow blocks,
+        # where noise and lines dominate, get as much say); r.m.s. weights (r/√r₀) bounce
+        # −0.014 Hz and intervals covering 100 %; variance weights the table in docs/analysis.md.
+        # The price: where the level rises steeply with speed (∝ V^2.5) the fastest blocks carry
+        # the estimate and the interval widens accordingly.
+        rs.append(rk / math.sqrt(rk[0]) if NORMALISE and rk[0] > 0 else rk)
         ns.append(b - a)
         vs.append(v)
     session = None
