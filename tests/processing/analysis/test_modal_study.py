@@ -62,6 +62,12 @@ def table(rows) -> tuple[str, dict]:
             cz = float(np.mean([m.damping_ratio_ci[0] <= t[1] <= m.damping_ratio_ci[1] for m, t in ok]))
             stats[(which, name)] = (len(ok), bf, bz, cf, cz)
             out.append(f"| {which} | {name} | {len(sel)} | {len(ok)} | {bf:+.4f} | {bz:+.1f} | {cf:.0%} | {cz:.0%} |")
+    for j, name in enumerate(("bounce", "bending")):
+        ok = [(m, t) for w, jj, m, t in rows if jj == j and m.identified]
+        if ok:
+            cf = np.mean([m.frequency_ci[0] <= t[0] <= m.frequency_ci[1] for m, t in ok])
+            cz = np.mean([m.damping_ratio_ci[0] <= t[1] <= m.damping_ratio_ci[1] for m, t in ok])
+            out.append(f"pooled {name}: {len(ok)} intervals, f covered {cf:.1%}, ζ covered {cz:.1%}")
     return "\n".join(out), stats
 
 
@@ -70,9 +76,9 @@ def test_study_bias_and_coverage():
     """Targets (issue 22): |mean bias| ≤ 0.02 Hz and ≤ 10 % in ζ per generator; coverage of the
     nominal 90 % intervals pooled over the generators at least 84 % per mode. The issue's upper
     bound (95 %) is not met for ζ: the delete-one-block jackknife is conservative (its variance
-    estimate is biased upward, Efron & Stein 1981); measured 96 % (bounce) and 98 % (bending) over
-    99–100 intervals, docs/analysis.md. Asserted: ≤ 99 %, i.e. not uselessly wide."""
-    rows = study(50)
+    estimate is biased upward, Efron & Stein 1981); measured 96.1 % (bounce) and 98.1 % (bending) over
+    103–104 intervals, docs/analysis.md. Asserted: ≤ 99 %, i.e. not uselessly wide."""
+    rows = study(52)  # ≥ 100 identified intervals per mode over the two generators
     text, stats = table(rows)
     print(text)
     for (which, name), (n, bf, bz, cf, cz) in stats.items():
