@@ -1,6 +1,10 @@
 """Operational modal identification of the carbody's modes from averaged spectra, and the
 tracking of each identified mode per speed bin and per sequence (docs/analysis.md, "Modes").
 
+A session with a contiguous clean run of ``modal_segment_s`` is identified by SSI-cov on the
+long segments' decimated samples (:func:`identify_ssi`, processing/analysis/ssi.py: lines
+excluded, jackknife intervals over blocks; issue 22). Otherwise, and for campaigns:
+
 Method — a maximum-likelihood (Whittle) modal fit of averaged periodograms whose expected
 value is modelled exactly, window included:
 
