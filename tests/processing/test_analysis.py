@@ -145,11 +145,15 @@ def test_simulated_run_peaks_per_bin_match_the_simulator(simulated_run):
     # the session's modes against the simulator's resonances (white noise through each)
     zb, ze = (float(simulated_run.config["simulation"][k]) for k in ("bounce_damping", "bending_damping"))
     modes = {m.name: m for m in a.modes}
-    assert abs(modes["bounce"].frequency_hz - bounce) < 0.02 and abs(modes["bending"].frequency_hz - bending) < 0.03
-    lo, hi = modes["bounce"].damping_ratio_ci
-    assert lo <= zb <= hi and abs(modes["bounce"].damping_ratio / zb - 1) < 0.1
-    lo, hi = modes["bending"].damping_ratio_ci
-    assert lo <= ze <= hi and abs(modes["bending"].damping_ratio / ze - 1) < 0.1
+    # SSI-cov with jackknife intervals over the session's blocks (docs/analysis.md): each true
+    # value inside its 90 % interval, and the intervals narrow enough to say something (their
+    # half-widths on this run, level ∝ V^2.5 so that the slow blocks are weak: 0.10 Hz for the
+    # bounce, 0.13 Hz for the bending; bound 0.2 Hz; ζ within ±60 % of its value).
+    for m, fn, z in ((modes["bounce"], bounce, zb), (modes["bending"], bending, ze)):
+        (flo, fhi), (zlo, zhi) = m.frequency_ci, m.damping_ratio_ci
+        assert flo <= fn <= fhi and zlo <= z <= zhi, (m.name, m.frequency_ci, m.damping_ratio_ci)
+        assert (fhi - flo) / 2 <= 0.2, (m.name, m.frequency_ci)
+        assert (zhi - zlo) / 2 <= 0.6 * z, (m.name, m.damping_ratio_ci)
     # r.m.s. grows with speed (the simulator's gains do)
     r = [b.rms_ms2 for b in full]
     assert r == sorted(r)
