@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
-from scipy import signal
+
+from processing.analysis.dsp import hann_periodic
 
 #: Equivalent noise bandwidth of the Hann window in bins (B_e = 1.5 Δf; Harris 1978, "On the use of windows for harmonic analysis").
 HANN_ENBW_BINS = 1.5
@@ -29,7 +30,7 @@ _WINDOWS: dict[int, tuple[np.ndarray, float]] = {}
 def _hann(n: int) -> tuple[np.ndarray, float]:
     w = _WINDOWS.get(n)
     if w is None:
-        win = signal.get_window("hann", n)  # periodic Hann, as scipy.signal.welch uses
+        win = hann_periodic(n)  # periodic Hann, as scipy.signal.welch uses (bit for bit: test_dsp.py)
         w = _WINDOWS[n] = (win, float(np.sum(win * win)))
         if len(_WINDOWS) > 8:
             _WINDOWS.pop(next(iter(_WINDOWS)))
