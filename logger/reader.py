@@ -251,11 +251,16 @@ def _chunk_bytes(chunk: Chunk) -> bytes:
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None,
-                    known: Mapping[int, str] | None = None, raw: bool = False):
+                    known: Mapping[int, str] | None = None, raw: bool = False, raw_prefix: str | None = None,
+                    sink: dict[str, list[bytes]] | None = None):
     """Parse a chunk's records directly (mcap's record objects cost most of a read otherwise):
     channels are noted, messages counted, and only those on ``topics`` are built. ``known``:
     the summary's channels, for a channel whose record was in a chunk that could not be read.
-    ``raw``: (topic, payload bytes) instead of (topic, mcap Message)."""
+    ``raw``: (topic, payload bytes) instead of (topic, mcap Message); ``raw_prefix`` (with
+    ``sink``): the payloads of every topic starting with it go to ``sink[topic]`` instead, in
+    order, whatever ``topics`` says (one pass that routes a chunk's small messages and its
+    samples)."""
+    routed: dict[str, list[bytes] | None] = {}  # topic -> its list in sink (None: not routed)
     pos, n = 0, len(data)
     header, message = _RECORD_HEADER, _MESSAGE_HEADER
     while pos < n:
@@ -271,6 +276,13 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
             if topic is None:
                 continue
             counts[topic] = counts.get(topic, 0) + 1
+            if sink is not None:
+                to = routed.get(topic, False)
+                if to is False:
+                    to = routed[topic] = sink.setdefault(topic, []) if raw_prefix and topic.startswith(raw_prefix) else None
+                if to is not None:
+                    to.append(data[body + message.size:pos])
+                    continue
             if topics is None or topic in topics:
                 if raw:
                     yield topic, data[body + message.size:pos]
@@ -352,10 +364,13 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
 
 
 def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-                 raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
+                 raw: bool = False, summary: Summary | None = None, raw_prefix: str | None = None,
+                 on_samples=None) -> Iterator[list]:
     """The messages of any MCAP file in file order, a chunk's at a time: a list of (topic,
     message) per chunk (one per message outside chunks); ``raw``: (topic, payload bytes), no
-    message objects. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
+    message objects. ``raw_prefix`` and ``on_samples``: the payloads of the topics starting with
+    it are not in the lists but given to ``on_samples({topic: [payload, ...]})``, once per chunk
+    that reads (or message outside chunks), before that chunk's list. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
 
     Top-level records come from mcap's streaming reader (which yields a chunk only when it is
     complete: what makes a cut part recoverable); the records inside chunks are parsed here, a
@@ -394,7 +409,8 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
                             raise McapError(f"a chunk at offset {start} that the chunk index does not know")
                         try:
                             new: dict[str, int] = {}
-                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known, raw))
+                            sink: dict[str, list[bytes]] | None = {} if on_samples is not None else None
+                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known, raw, raw_prefix, sink))
                         except _STREAM_ERRORS as exc:
                             ci = indexed.get(start)
                             damaged = ChunkDamage(path, start, _reason(exc),
@@ -405,6 +421,8 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
                             continue
                         for t, c in new.items():
                             counts[t] = counts.get(t, 0) + c
+                        if sink:
+                            on_samples(sink)
                         if got:
                             yield got
                     elif isinstance(rec, Message):
@@ -412,7 +430,9 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
                         if topic is None:
                             continue
                         counts[topic] = counts.get(topic, 0) + 1
-                        if topics is None or topic in topics:
+                        if on_samples is not None and raw_prefix and topic.startswith(raw_prefix):
+                            on_samples({topic: [rec.data]})
+                        elif topics is None or topic in topics:
                             yield [(topic, rec.data if raw else rec)]
                     elif isinstance(rec, Channel):
                         channels[rec.id] = rec.topic
@@ -505,7 +525,8 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
 
 
 def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-                      raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
+                      raw: bool = False, summary: Summary | None = None, raw_prefix: str | None = None,
+                      on_samples=None) -> Iterator[list]:
     """:func:`read_batches` of a carbody part, checked as :func:`iter_part` is."""
     info = info if info is not None else PartInfo(path)
     checked = False
@@ -513,7 +534,8 @@ def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[s
     def session() -> dict[str, str] | None:
         return info.metadata.get(fmt.META_SESSION) or info.untrusted.get(fmt.META_SESSION)
 
-    for item in read_batches(path, info, topics=topics, raw=raw, summary=summary):
+    for item in read_batches(path, info, topics=topics, raw=raw, summary=summary, raw_prefix=raw_prefix,
+                             on_samples=on_samples):
         if not checked and session() is not None:
             fmt.check_format_version(session().get("format_version", "1"), str(path))
             checked = True
@@ -593,9 +615,16 @@ class Loss:
 class Recording:
     """A part or a session. Construction scans every part once (GPS fixes and positions, events,
     metadata); acceleration is streamed on demand by :meth:`blocks`. What damage made it lose
-    is :attr:`loss`."""
+    is :attr:`loss`.
 
-    def __init__(self, path: str | Path):
+    ``keep_samples_bytes`` > 0: the same scan also decodes the acceleration of every channel into
+    :class:`ChannelRun` s and keeps them while they total at most that many bytes, so that
+    :meth:`channel_runs` need not read (decompress, parse) every chunk a second time (the
+    analysis: one pass over the file). Beyond the budget the kept runs are dropped and
+    :meth:`channel_runs` reads the parts again, as without it: memory stays bounded whatever
+    the recording's length."""
+
+    def __init__(self, path: str | Path, *, keep_samples_bytes: int = 0):
         self.path = Path(path)
         self.parts: list[PartInfo] = []
         self.fixes: list[FixRecord] = []
@@ -605,22 +634,27 @@ class Recording:
         small = {fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT, fmt.TOPIC_FIX}
         unknown_kinds = 0
         undecodable: dict[str, int] = {}
+        # channel -> its runs in sample order across parts (None: not kept, read again)
+        self._kept: dict[str, list[ChannelRun] | None] | None = {} if keep_samples_bytes > 0 else None
+        self._kept_bytes, self._keep_budget = 0, keep_samples_bytes
         for p in part_paths(path):
             info = PartInfo(p)
-            for topic, msg in iter_part(p, info, topics=small):
-                try:
-                    if topic == fmt.TOPIC_VELOCITY:
-                        self.fixes.append(decode_fix(msg))
-                    elif topic == fmt.TOPIC_FIX:
-                        self.positions.append(decode_position(msg))
-                    else:
-                        ev = decode_event(msg)
-                        if ev is None:
-                            unknown_kinds += 1
+            on_samples = self._keep if self._kept is not None else None
+            for batch in iter_part_batches(p, info, topics=small, raw_prefix=fmt.ACCEL_TOPIC_PREFIX, on_samples=on_samples):
+                for topic, msg in batch:
+                    try:
+                        if topic == fmt.TOPIC_VELOCITY:
+                            self.fixes.append(decode_fix(msg))
+                        elif topic == fmt.TOPIC_FIX:
+                            self.positions.append(decode_position(msg))
                         else:
-                            self.events.append(ev)
-                except Exception:  # noqa: BLE001 - a message that does not decode (a writer without chunk CRCs)
-                    undecodable[topic] = undecodable.get(topic, 0) + 1
+                            ev = decode_event(msg)
+                            if ev is None:
+                                unknown_kinds += 1
+                            else:
+                                self.events.append(ev)
+                    except Exception:  # noqa: BLE001 - a message that does not decode (a writer without chunk CRCs)
+                        undecodable[topic] = undecodable.get(topic, 0) + 1
             self.parts.append(info)
         for topic, n in undecodable.items():
             self.notes.append(f"{n} message(s) on {topic} that do not decode skipped")
@@ -640,6 +674,33 @@ class Recording:
         self.loss = self._loss(trust_notes)
         for w in self.loss.warnings:
             log.warning("%s", w)
+
+    def _keep(self, per_topic: dict[str, list[bytes]]) -> None:
+        """A chunk's acceleration payloads, kept as runs per channel (as :meth:`channel_runs`
+        reads them) while within the budget; beyond it nothing is kept (read again later). A
+        channel whose blocks do not decode is not kept: :meth:`channel_runs` reads it again and
+        fails there, as it would without keeping."""
+        kept = self._kept
+        if kept is None:
+            return
+        got = 0
+        skip = len(fmt.ACCEL_TOPIC_PREFIX)
+        for topic, payloads in per_topic.items():
+            channel = topic[skip:]
+            runs = kept.setdefault(channel, [])
+            if runs is None:
+                continue
+            try:
+                new = list(_runs(channel, payloads))
+            except Exception:  # noqa: BLE001 - undecodable: left to channel_runs (its error, its place)
+                kept[channel] = None
+                continue
+            runs.extend(new)
+            got += sum(r.samples.nbytes + r.block_offsets.nbytes + r.block_times_ns.nbytes for r in new)
+        self._kept_bytes += got
+        if self._kept_bytes > self._keep_budget:  # over budget: read again later, as without keeping
+            log.debug("%s: acceleration over %d bytes: not kept", self.path, self._keep_budget)
+            self._kept = None
 
     def _resolve_untrusted(self) -> list[str]:
         """Metadata that failed its check is not used: an intact copy from another part of the
@@ -801,6 +862,10 @@ class Recording:
         """The samples of one channel in sample order, across parts, in bulk: a
         :class:`ChannelRun` per chunk (more where the blocks of a chunk are not contiguous).
         The same samples, indices and times as :meth:`blocks`, without an object per block."""
+        kept = self._kept.get(channel, []) if self._kept is not None else None
+        if kept is not None:  # decoded by the construction's scan (keep_samples_bytes)
+            yield from kept
+            return
         topic = fmt.accel_topic(channel)
         for p in self.parts:
             for batch in iter_part_batches(p.path, PartInfo(p.path), topics={topic}, raw=True, summary=p.summary):

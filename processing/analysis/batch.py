@@ -22,12 +22,18 @@ from processing.analysis.session import Analysis, AnalysisConfig, analyse
 log = logging.getLogger(__name__)
 
 
+#: Decoded acceleration the analysis keeps from the recording's first scan (float32 samples and
+#: their block index, all channels), so that the file is read once (issue 25): 3 h at 2 kS/s of
+#: one channel is 86 MB. A longer or wider session is read a second time instead, as before.
+KEEP_SAMPLES_BYTES = 256 << 20
+
+
 def _analyse_path(path: str, cfg: AnalysisConfig, show_progress: bool = False, with_route: bool = False) -> Analysis:
     from logger.reader import Recording
 
     from processing.analysis.session import route_positions
 
-    rec = Recording(path)
+    rec = Recording(path, keep_samples_bytes=KEEP_SAMPLES_BYTES)
     bar = Progress(f"analysing {Path(path).name}", 1) if show_progress else None
     try:
         a = analyse(rec, cfg, progress=bar)

@@ -141,3 +141,30 @@ def test_old_files_without_the_check_read_as_unchecked():
     from pathlib import Path
     rec = Recording(Path(__file__).resolve().parents[1] / "data" / "format-v1" / "session")
     assert rec.loss.integrity == fmt.CHECK_UNCHECKED and not rec.loss.damaged
+
+
+def _runs_bytes(rec: Recording, ch: str) -> tuple[bytes, list[int], list[int]]:
+    runs = list(rec.channel_runs(ch))
+    x = np.concatenate([r.samples for r in runs]) if runs else np.zeros(0, np.float32)
+    return (x.tobytes(), [r.first_sample_index + int(o) for r in runs for o in r.block_offsets],
+            [int(t) for r in runs for t in r.block_times_ns])
+
+
+def test_one_pass_keeping_the_samples_reads_what_two_passes_read(part600, tmp_path):
+    """Recording(keep_samples_bytes=...) (the analysis' single pass) against reading the channel
+    again: the same samples, indices and times, the same loss, on a damaged and an intact part;
+    a budget smaller than the channel falls back to the second reading."""
+    path, full, chunks, (idx_full, x_full), nfix, nev = part600
+    off, length = chunks[len(chunks) // 3]
+    p = tmp_path / "flip.mcap"
+    p.write_bytes(_flip(full, off + length // 2, 0x10))
+    for q in (path, p):
+        two, one = Recording(q), Recording(q, keep_samples_bytes=1 << 30)
+        assert one._kept is not None and CH in one._kept
+        assert _runs_bytes(one, CH) == _runs_bytes(two, CH)
+        assert one.loss == two.loss and one.fixes == two.fixes and one.events == two.events
+        assert [pi.message_counts for pi in one.parts] == [pi.message_counts for pi in two.parts]
+    assert Recording(p).loss.chunks == 1
+    small = Recording(path, keep_samples_bytes=len(x_full))  # float32: 4 bytes a sample, over budget
+    assert small._kept is None
+    assert _runs_bytes(small, CH)[0] == x_full.tobytes()
