@@ -125,38 +125,37 @@ class ChannelRun:
 
 def _runs(channel: str, payloads: list[bytes]) -> Iterator[ChannelRun]:
     """The runs of one chunk's blocks of one channel (a discontinuity in sample index or a
-    change of rate starts a new run)."""
+    change of rate starts a new run). Each block's fields are read once (a bytes field of a
+    parsed message is a new copy at every access)."""
     parse = fmt.AccelBlock.FromString
-    blocks: list = []
+    blocks: list[tuple[bytes, int, float, int]] = []  # (samples field, first index, rate, first-sample time)
     counts: list[int] = []
     end = rate = None
     for data in payloads:
         m = parse(data)
-        n = m.sample_count or len(m.samples) // 4
-        if blocks and (m.first_sample_index != end or m.sample_rate_hz != rate):
+        samples, first, r = m.samples, m.first_sample_index, m.sample_rate_hz
+        n = m.sample_count or len(samples) // 4
+        if blocks and (first != end or r != rate):
             yield from _run(channel, blocks, counts)
             blocks, counts = [], []
-        blocks.append(m)
+        blocks.append((samples, first, r, m.first_sample_time_ns))
         counts.append(n)
-        end, rate = m.first_sample_index + n, m.sample_rate_hz
+        end, rate = first + n, r
     if blocks:
         yield from _run(channel, blocks, counts)
 
 
-def _run(channel: str, blocks: list, counts: list[int]) -> Iterator[ChannelRun]:
-    x = fmt.unpack_samples_many([m.samples for m in blocks])
+def _run(channel: str, blocks: list[tuple[bytes, int, float, int]], counts: list[int]) -> Iterator[ChannelRun]:
+    x = fmt.unpack_samples_many([b[0] for b in blocks])
     if len(x) != sum(counts):  # a block whose sample_count does not match its samples: one run each
-        for m in blocks:
-            xi = fmt.unpack_samples_many([m.samples])
-            yield ChannelRun(channel, m.first_sample_index, m.sample_rate_hz, xi, np.zeros(1, np.int64),
-                             np.array([m.first_sample_time_ns], np.int64))
+        for samples, first, r, t in blocks:
+            xi = fmt.unpack_samples_many([samples])
+            yield ChannelRun(channel, first, r, xi, np.zeros(1, np.int64), np.array([t], np.int64))
         return
     offsets = np.zeros(len(blocks), np.int64)
     if len(blocks) > 1:
         np.cumsum(counts[:-1], out=offsets[1:])
-    m0 = blocks[0]
-    yield ChannelRun(channel, m0.first_sample_index, m0.sample_rate_hz, x, offsets,
-                     np.array([m.first_sample_time_ns for m in blocks], np.int64))
+    yield ChannelRun(channel, blocks[0][1], blocks[0][2], x, offsets, np.array([b[3] for b in blocks], np.int64))
 
 
 @dataclass(frozen=True)
@@ -216,6 +215,7 @@ def _check_file(p: Path) -> None:
 
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHANNEL_ID = struct.Struct("<H")
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
 _OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x04, 0x05, 0x07
 
@@ -260,40 +260,60 @@ def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int
     ``sink``): the payloads of every topic starting with it go to ``sink[topic]`` instead, in
     order, whatever ``topics`` says (one pass that routes a chunk's small messages and its
     samples)."""
-    routed: dict[str, list[bytes] | None] = {}  # topic -> its list in sink (None: not routed)
+    # cid -> [topic (None: not a known channel, skipped), its list in sink or None, wanted, count]:
+    # resolved once per channel and chunk (cleared when a channel record changes the mapping),
+    # messages counted per channel and added to ``counts`` by topic at the end
+    routes: dict[int, list] = {}
+    hunpack, munpack, cunpack = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from, _CHANNEL_ID.unpack_from
+    hsize, msize = _RECORD_HEADER.size, _MESSAGE_HEADER.size
+
+    def route(cid: int) -> list:
+        topic = channels.get(cid) or (known.get(cid) if known else None)
+        to = sink.setdefault(topic, []) if sink is not None and raw_prefix and topic and topic.startswith(raw_prefix) else None
+        return [topic, to, topics is None or topic in topics, 0]
+
+    def count() -> None:
+        for r in routes.values():
+            if r[0] is not None and r[3]:
+                counts[r[0]] = counts.get(r[0], 0) + r[3]
+                r[3] = 0
+
     pos, n = 0, len(data)
-    header, message = _RECORD_HEADER, _MESSAGE_HEADER
     while pos < n:
-        if pos + header.size > n:
+        if pos + hsize > n:
             raise McapError("truncated record in chunk")
-        op, length = header.unpack_from(data, pos)
-        body, pos = pos + header.size, pos + header.size + length
+        op, length = hunpack(data, pos)
+        body = pos + hsize
+        pos = body + length
         if pos > n:
             raise McapError("record runs past the end of its chunk")
         if op == _OP_MESSAGE:
-            cid, seq, log_time, publish_time = message.unpack_from(data, body)
-            topic = channels.get(cid) or (known.get(cid) if known else None)
-            if topic is None:
+            if length < msize:  # a header shorter than a message's: struct.error where it runs past the chunk
+                munpack(data, body)
+            (cid,) = cunpack(data, body)
+            r = routes.get(cid)
+            if r is None:
+                r = routes[cid] = route(cid)
+            if r[0] is None:
                 continue
-            counts[topic] = counts.get(topic, 0) + 1
-            if sink is not None:
-                to = routed.get(topic, False)
-                if to is False:
-                    to = routed[topic] = sink.setdefault(topic, []) if raw_prefix and topic.startswith(raw_prefix) else None
-                if to is not None:
-                    to.append(data[body + message.size:pos])
-                    continue
-            if topics is None or topic in topics:
+            r[3] += 1
+            if r[1] is not None:
+                r[1].append(data[body + msize:pos])
+            elif r[2]:
                 if raw:
-                    yield topic, data[body + message.size:pos]
+                    yield r[0], data[body + msize:pos]
                 else:
-                    yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
-                                         data=data[body + message.size:pos])
+                    cid, seq, log_time, publish_time = munpack(data, body)
+                    yield r[0], Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                        data=data[body + msize:pos])
         elif op == _OP_CHANNEL:
             cid, _schema = struct.unpack_from("<HH", data, body)
             (size,) = struct.unpack_from("<I", data, body + 4)
             channels[cid] = data[body + 8:body + 8 + size].decode("utf-8")
+            count()
+            routes.clear()
         # schemas and unknown records: skipped by their length
+    count()
 
 
 class _StreamReader(StreamReader):
