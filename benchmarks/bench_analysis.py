@@ -8,7 +8,9 @@ straight through ``logger.recorder.PartWriter`` in 10-minute parts and cached un
 benchmarks/out/ (git-ignored). Each case runs in its own process, so that its peak memory
 (``ru_maxrss`` of that process, from ``os.wait4``) is its own:
 
-- ``carbody``: ``Recording(path)`` + ``processing.analysis.session.analyse`` (streaming, one core);
+- ``carbody``: ``Recording(path)`` + ``processing.analysis.session.analyse`` (streaming, one core),
+  the recording read once as ``carbody analyse`` reads it (``keep_samples_bytes``:
+  processing.analysis.batch.KEEP_SAMPLES_BYTES);
 - ``baseline`` (benchmarks/baseline_analysis.py): the obvious way — decode every message,
   concatenate the whole channel, ``scipy.signal.welch`` per 20-s sequence, r.m.s., speed by
   ``np.interp``, the bending peak. It computes less than carbody (no band/Wb r.m.s., comfort,
@@ -77,8 +79,9 @@ mode, path = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter()
 if mode == "carbody":
     from logger.reader import Recording
+    from processing.analysis.batch import KEEP_SAMPLES_BYTES
     from processing.analysis.session import analyse
-    a = analyse(Recording(path))
+    a = analyse(Recording(path, keep_samples_bytes=KEEP_SAMPLES_BYTES))
     rows = [(s.rms_ms2, s.speed_kmh, s.bending_hz) for s in a.sequences if s.duration_s >= 20]
     from processing.analysis.session import speed_bins, track_sequence
     t1 = time.perf_counter()

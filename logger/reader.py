@@ -642,7 +642,8 @@ class Recording:
     :meth:`channel_runs` need not read (decompress, parse) every chunk a second time (the
     analysis: one pass over the file). Beyond the budget the kept runs are dropped and
     :meth:`channel_runs` reads the parts again, as without it: memory stays bounded whatever
-    the recording's length."""
+    the recording's length. Parts larger on disk than the budget are not kept from the start
+    (their samples, decoded, are at least as large)."""
 
     def __init__(self, path: str | Path, *, keep_samples_bytes: int = 0):
         self.path = Path(path)
@@ -655,9 +656,11 @@ class Recording:
         unknown_kinds = 0
         undecodable: dict[str, int] = {}
         # channel -> its runs in sample order across parts (None: not kept, read again)
-        self._kept: dict[str, list[ChannelRun] | None] | None = {} if keep_samples_bytes > 0 else None
+        paths = part_paths(path)
+        keep = keep_samples_bytes > 0 and sum(p.stat().st_size for p in paths) <= keep_samples_bytes
+        self._kept: dict[str, list[ChannelRun] | None] | None = {} if keep else None
         self._kept_bytes, self._keep_budget = 0, keep_samples_bytes
-        for p in part_paths(path):
+        for p in paths:
             info = PartInfo(p)
             on_samples = self._keep if self._kept is not None else None
             for batch in iter_part_batches(p, info, topics=small, raw_prefix=fmt.ACCEL_TOPIC_PREFIX, on_samples=on_samples):

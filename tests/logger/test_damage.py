@@ -153,7 +153,8 @@ def _runs_bytes(rec: Recording, ch: str) -> tuple[bytes, list[int], list[int]]:
 def test_one_pass_keeping_the_samples_reads_what_two_passes_read(part600, tmp_path):
     """Recording(keep_samples_bytes=...) (the analysis' single pass) against reading the channel
     again: the same samples, indices and times, the same loss, on a damaged and an intact part;
-    a budget smaller than the channel falls back to the second reading."""
+    a budget smaller than the part (here a quarter of its samples' bytes) falls back to the
+    second reading."""
     path, full, chunks, (idx_full, x_full), nfix, nev = part600
     off, length = chunks[len(chunks) // 3]
     p = tmp_path / "flip.mcap"
