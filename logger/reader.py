@@ -884,10 +884,15 @@ class Recording:
     def channel_runs(self, channel: str) -> Iterator[ChannelRun]:
         """The samples of one channel in sample order, across parts, in bulk: a
         :class:`ChannelRun` per chunk (more where the blocks of a chunk are not contiguous).
-        The same samples, indices and times as :meth:`blocks`, without an object per block."""
+        The same samples, indices and times as :meth:`blocks`, without an object per block.
+        Runs kept by the construction's scan (``keep_samples_bytes``) are given out by the first
+        call and let go; a later call reads the parts again."""
         kept = self._kept.get(channel, []) if self._kept is not None else None
-        if kept is not None:  # decoded by the construction's scan (keep_samples_bytes)
-            yield from kept
+        if kept is not None:  # decoded by the construction's scan (keep_samples_bytes): given out once,
+            self._kept[channel] = None  # each run let go as it is given (a second reading reads the parts)
+            kept.reverse()
+            while kept:
+                yield kept.pop()
             return
         topic = fmt.accel_topic(channel)
         for p in self.parts:

@@ -163,6 +163,8 @@ def test_one_pass_keeping_the_samples_reads_what_two_passes_read(part600, tmp_pa
         two, one = Recording(q), Recording(q, keep_samples_bytes=1 << 30)
         assert one._kept is not None and CH in one._kept
         assert _runs_bytes(one, CH) == _runs_bytes(two, CH)
+        assert one._kept[CH] is None  # given out once, let go: a second reading reads the part again
+        assert _runs_bytes(one, CH) == _runs_bytes(two, CH)
         assert one.loss == two.loss and one.fixes == two.fixes and one.events == two.events
         assert [pi.message_counts for pi in one.parts] == [pi.message_counts for pi in two.parts]
     assert Recording(p).loss.chunks == 1
