@@ -90,11 +90,14 @@ class PregeneratedBlocks:
             self._thread.join(timeout=10)
 
 
-def write_session(path, *, rate: float, hours: float, session_id: str, label: str, t0_ns: int, samples) -> None:
+def write_session(path, *, rate: float, hours: float, session_id: str, label: str, t0_ns: int, samples,
+                  codes: bool = True) -> None:
     """Write a synthetic one-channel session (``carbody_mid_z``) straight through
     ``logger.recorder.PartWriter``: 10-minute parts of 0.1-s blocks ``samples(i0, t_s) -> (x, v)``
-    (float32 m/s², speed m/s) and a 1-Hz GPS velocity record; written as ``path.partial`` and
-    renamed, so an interrupted run leaves no half session to be taken as cached."""
+    (m/s², speed m/s) and a 1-Hz GPS velocity record; written as ``path.partial`` and renamed, so
+    an interrupted run leaves no half session to be taken as cached. ``codes``: the samples as an
+    NI 9233's 24-bit codes (format 2.0, as the recorder writes a module's channels; 10 mV/(m/s²),
+    the nominal scaling of logger.sources), else float32 (an import's encoding)."""
     import json
     import shutil
     from pathlib import Path
@@ -114,10 +117,15 @@ def write_session(path, *, rate: float, hours: float, session_id: str, label: st
     part_blocks = int(600 / 0.1)
     n_blocks = int(hours * 3600 / 0.1)
     topics = [fmt.accel_topic(ch), fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT]
+    from logger.sources import ni9233_scaling
+
+    scaling = ni9233_scaling(0.010) if codes else None
+    chain = {"sample_encoding": "int32-zigzag-delta", **scaling.to_metadata()} if scaling is not None else {}
     header = {
         fmt.META_SESSION: {"session_id": session_id, "sample_rate_hz": repr(float(rate)), "channels": ch,
                            "label": label, "config_json": json.dumps(cfg.to_dict())},
-        fmt.META_CHANNEL_PREFIX + ch: {"coupling": "AC", "sensor_model": "Brüel & Kjær 4514", "topic": fmt.accel_topic(ch)},
+        fmt.META_CHANNEL_PREFIX + ch: {"coupling": "AC", "sensor_model": "Brüel & Kjær 4514", "topic": fmt.accel_topic(ch),
+                                          **chain},
         fmt.META_GPS: {"present": "true"},
     }
     writer = None
@@ -129,9 +137,10 @@ def write_session(path, *, rate: float, hours: float, session_id: str, label: st
         i0 = k * block
         x, v = samples(i0, (i0 + np.arange(block)) / rate)
         t_ns = t0_ns + int(round(i0 * 1e9 / rate))
+        coded = {"codes": scaling.quantise(x)} if scaling is not None else {"samples": np.asarray(x, np.float32)}
         writer.write(fmt.accel_topic(ch), t_ns, t_ns, fmt.encode_accel_block(
-            first_sample_time_ns=t_ns, first_sample_index=i0, sample_rate_hz=rate, samples=np.asarray(x, np.float32),
-            speed_valid=True, speed_mps=v, speed_age_s=0.0))
+            first_sample_time_ns=t_ns, first_sample_index=i0, sample_rate_hz=rate, speed_valid=True, speed_mps=v,
+            speed_age_s=0.0, **coded))
         if k % 10 == 0:  # one GPS epoch per second
             recv = t_ns + 100_000_000
             vel = fmt.GpsVelocity(gps_time_ns=t_ns, receive_time_ns=recv, epoch_receive_time_ns=recv, valid=True,

@@ -11,7 +11,7 @@ import numpy as np
 from scipy import signal
 
 from logger import format as fmt
-from logger.reader import decode_block, decode_fix, part_paths, read_messages
+from logger.reader import PartInfo, decode_block, decode_fix, part_paths, read_messages
 from processing.analysis.spectra import find_peak
 
 
@@ -19,9 +19,14 @@ def baseline(path, rate: float, sequence_s: float = 20.0, df_hz: float = 0.1) ->
     """(r.m.s., mean speed km/h, bending Hz) per full sequence."""
     blocks, fixes = [], []
     for p in part_paths(path):
-        for topic, msg in read_messages(p):
+        info = PartInfo(p)  # filled with the part's metadata as it is read (written before the blocks)
+        scalings = {}  # per channel: its codes' scaling in this part (format 2.0; None for float32)
+        for topic, msg in read_messages(p, info):
             if topic.startswith(fmt.ACCEL_TOPIC_PREFIX):
-                blocks.append(decode_block(topic, msg).samples)
+                if topic not in scalings:
+                    meta = info.metadata.get(fmt.META_CHANNEL_PREFIX + topic[len(fmt.ACCEL_TOPIC_PREFIX):], {})
+                    scalings[topic] = fmt.ChannelChain.from_metadata(meta).scaling
+                blocks.append(decode_block(topic, msg, scalings[topic]).samples)
             elif topic == fmt.TOPIC_VELOCITY:
                 fixes.append(decode_fix(msg))
     x = np.concatenate(blocks).astype(np.float64)

@@ -75,7 +75,7 @@ def main() -> int:
     args = ap.parse_args()
     from bench_analysis import OUT, generate
 
-    path = OUT / f"analysis-modal-{args.hours:g}h-{args.rate:g}Sps"
+    path = OUT / f"analysis-modal-codes-{args.hours:g}h-{args.rate:g}Sps"
     if not path.exists():
         generate(path, args.hours, args.rate)
     src = args.src.resolve()

@@ -307,13 +307,12 @@ def block_samples(msg: "pb.AccelBlock", scaling: "Scaling | None") -> np.ndarray
     raise _unknown_encoding(enc)
 
 
-def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
-    """The codes of consecutive INT32_ZIGZAG_DELTA blocks, concatenated (see
+def codes_many(payloads: "typing.Sequence[bytes]") -> np.ndarray:
+    """The codes of consecutive INT32_ZIGZAG_DELTA payloads (blocks' ``samples``), concatenated (see
     :func:`block_samples_many`): one join, one un-shuffle per run of equal-length blocks, the
     zigzag undone, the
     first difference of each block made relative to the previous block's last code (that
     block's sum of differences), one cumulative sum."""
-    payloads = [m.samples for m in msgs]
     if not payloads:
         return np.zeros(0, np.int32)
     lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads)) // 4
@@ -347,23 +346,37 @@ def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
     return np.cumsum(d, dtype=np.int32, out=d)  # in place: no second array to fault in
 
 
+def block_codes_many(msgs: "typing.Sequence[pb.AccelBlock]") -> np.ndarray:
+    """:func:`codes_many` of consecutive parsed INT32_ZIGZAG_DELTA blocks."""
+    return codes_many([m.samples for m in msgs])
+
+
 def block_samples_many(msgs: "typing.Sequence[pb.AccelBlock]", scaling: "Scaling | None") -> np.ndarray:
     """:func:`block_samples` of a list of consecutive parsed AccelBlock messages of one channel,
-    concatenated (float32, m/s²): the payloads are gathered and decoded in one go (one join,
-    one view or un-shuffle per run of equal-length blocks, one scaling), with no per-block
-    NumPy work. Blocks of both encodings in one list (not written by carbody) are decoded
-    one by one."""
-    if not msgs:
+    concatenated (float32, m/s²): :func:`samples_many` of their payloads and encodings."""
+    return samples_many([m.samples for m in msgs], [m.encoding for m in msgs], scaling)
+
+
+def samples_many(payloads: "typing.Sequence[bytes]", encodings: "typing.Sequence[int]",
+                 scaling: "Scaling | None") -> np.ndarray:
+    """The samples of consecutive blocks of one channel — their ``samples`` payloads and
+    ``encoding`` values, in order — concatenated (float32, m/s²) and decoded in one go (one
+    join, one view or un-shuffle per run of equal-length blocks, one scaling), with no
+    per-block NumPy work (logger.reader's bulk channel path). Blocks of both encodings in one
+    list (not written by carbody) are decoded one by one."""
+    if not payloads:
         return np.zeros(0, np.float32)
-    encodings = {m.encoding for m in msgs}
-    if encodings == {FLOAT32}:
-        return np.frombuffer(b"".join([m.samples for m in msgs]), dtype="<f4")
-    if encodings == {INT32_ZIGZAG_DELTA}:
-        return _need_scaling(scaling).values(block_codes_many(msgs))
-    bad = encodings - set(ENCODING_NAMES)
+    kinds = set(encodings)
+    if kinds == {FLOAT32}:
+        return np.frombuffer(b"".join(payloads), dtype="<f4")
+    if kinds == {INT32_ZIGZAG_DELTA}:
+        return _need_scaling(scaling).values(codes_many(payloads))
+    bad = kinds - set(ENCODING_NAMES)
     if bad:
         raise _unknown_encoding(min(bad))
-    return np.concatenate([block_samples(m, scaling) for m in msgs]).astype(np.float32, copy=False)
+    out = [unpack_samples(d) if e == FLOAT32 else _need_scaling(scaling).values(unpack_codes(d))
+           for d, e in zip(payloads, encodings)]
+    return np.concatenate(out).astype(np.float32, copy=False)
 
 
 def encode_accel_block(

@@ -9,6 +9,7 @@ acceleration is iterated block by block.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import struct
@@ -125,38 +126,39 @@ class ChannelRun:
 
 def _runs(channel: str, payloads: list[bytes], scaling: fmt.Scaling | None) -> Iterator[ChannelRun]:
     """The runs of one chunk's blocks of one channel (a discontinuity in sample index or a
-    change of rate starts a new run); ``scaling``: the channel's in this part (blocks of codes)."""
+    change of rate starts a new run); ``scaling``: the channel's in this part (blocks of codes).
+    Each block's fields are read once (a bytes field of a parsed message is a new copy at every
+    access)."""
     parse = fmt.AccelBlock.FromString
-    blocks: list = []
+    blocks: list[tuple[bytes, int, float, int, int]] = []  # (samples field, first index, rate, first-sample time, encoding)
     counts: list[int] = []
     end = rate = None
     for data in payloads:
         m = parse(data)
-        n = m.sample_count or len(m.samples) // 4
-        if blocks and (m.first_sample_index != end or m.sample_rate_hz != rate):
+        samples, first, r = m.samples, m.first_sample_index, m.sample_rate_hz
+        n = m.sample_count or len(samples) // 4
+        if blocks and (first != end or r != rate):
             yield from _run(channel, blocks, counts, scaling)
             blocks, counts = [], []
-        blocks.append(m)
+        blocks.append((samples, first, r, m.first_sample_time_ns, m.encoding))
         counts.append(n)
-        end, rate = m.first_sample_index + n, m.sample_rate_hz
+        end, rate = first + n, r
     if blocks:
         yield from _run(channel, blocks, counts, scaling)
 
 
-def _run(channel: str, blocks: list, counts: list[int], scaling: fmt.Scaling | None) -> Iterator[ChannelRun]:
-    x = fmt.block_samples_many(blocks, scaling)
+def _run(channel: str, blocks: list[tuple[bytes, int, float, int, int]], counts: list[int],
+         scaling: fmt.Scaling | None) -> Iterator[ChannelRun]:
+    x = fmt.samples_many([b[0] for b in blocks], [b[4] for b in blocks], scaling)
     if len(x) != sum(counts):  # a block whose sample_count does not match its samples: one run each
-        for m in blocks:
-            xi = fmt.block_samples(m, scaling)
-            yield ChannelRun(channel, m.first_sample_index, m.sample_rate_hz, xi, np.zeros(1, np.int64),
-                             np.array([m.first_sample_time_ns], np.int64))
+        for samples, first, r, t, enc in blocks:
+            xi = fmt.samples_many([samples], [enc], scaling)
+            yield ChannelRun(channel, first, r, xi, np.zeros(1, np.int64), np.array([t], np.int64))
         return
     offsets = np.zeros(len(blocks), np.int64)
     if len(blocks) > 1:
         np.cumsum(counts[:-1], out=offsets[1:])
-    m0 = blocks[0]
-    yield ChannelRun(channel, m0.first_sample_index, m0.sample_rate_hz, x, offsets,
-                     np.array([m.first_sample_time_ns for m in blocks], np.int64))
+    yield ChannelRun(channel, blocks[0][1], blocks[0][2], x, offsets, np.array([b[3] for b in blocks], np.int64))
 
 
 @dataclass(frozen=True)
@@ -216,6 +218,7 @@ def _check_file(p: Path) -> None:
 
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHANNEL_ID = struct.Struct("<H")
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
 _OP_CHANNEL, _OP_MESSAGE, _OP_MESSAGE_INDEX = 0x04, 0x05, 0x07
 
@@ -251,37 +254,69 @@ def _chunk_bytes(chunk: Chunk) -> bytes:
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str], counts: dict[str, int], topics: set[str] | None,
-                    known: Mapping[int, str] | None = None, raw: bool = False):
+                    known: Mapping[int, str] | None = None, raw: bool = False, raw_prefix: str | None = None,
+                    sink: dict[str, list[bytes]] | None = None):
     """Parse a chunk's records directly (mcap's record objects cost most of a read otherwise):
     channels are noted, messages counted, and only those on ``topics`` are built. ``known``:
     the summary's channels, for a channel whose record was in a chunk that could not be read.
-    ``raw``: (topic, payload bytes) instead of (topic, mcap Message)."""
+    ``raw``: (topic, payload bytes) instead of (topic, mcap Message); ``raw_prefix`` (with
+    ``sink``): the payloads of every topic starting with it go to ``sink[topic]`` instead, in
+    order, whatever ``topics`` says (one pass that routes a chunk's small messages and its
+    samples)."""
+    # cid -> [topic (None: not a known channel, skipped), its list in sink or None, wanted, count]:
+    # resolved once per channel and chunk (cleared when a channel record changes the mapping),
+    # messages counted per channel and added to ``counts`` by topic at the end
+    routes: dict[int, list] = {}
+    hunpack, munpack, cunpack = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from, _CHANNEL_ID.unpack_from
+    hsize, msize = _RECORD_HEADER.size, _MESSAGE_HEADER.size
+
+    def route(cid: int) -> list:
+        topic = channels.get(cid) or (known.get(cid) if known else None)
+        to = sink.setdefault(topic, []) if sink is not None and raw_prefix and topic and topic.startswith(raw_prefix) else None
+        return [topic, to, topics is None or topic in topics, 0]
+
+    def count() -> None:
+        for r in routes.values():
+            if r[0] is not None and r[3]:
+                counts[r[0]] = counts.get(r[0], 0) + r[3]
+                r[3] = 0
+
     pos, n = 0, len(data)
-    header, message = _RECORD_HEADER, _MESSAGE_HEADER
     while pos < n:
-        if pos + header.size > n:
+        if pos + hsize > n:
             raise McapError("truncated record in chunk")
-        op, length = header.unpack_from(data, pos)
-        body, pos = pos + header.size, pos + header.size + length
+        op, length = hunpack(data, pos)
+        body = pos + hsize
+        pos = body + length
         if pos > n:
             raise McapError("record runs past the end of its chunk")
         if op == _OP_MESSAGE:
-            cid, seq, log_time, publish_time = message.unpack_from(data, body)
-            topic = channels.get(cid) or (known.get(cid) if known else None)
-            if topic is None:
+            if length < msize:  # a header shorter than a message's: struct.error where it runs past the chunk
+                munpack(data, body)
+            (cid,) = cunpack(data, body)
+            r = routes.get(cid)
+            if r is None:
+                r = routes[cid] = route(cid)
+            if r[0] is None:
                 continue
-            counts[topic] = counts.get(topic, 0) + 1
-            if topics is None or topic in topics:
+            r[3] += 1
+            if r[1] is not None:
+                r[1].append(data[body + msize:pos])
+            elif r[2]:
                 if raw:
-                    yield topic, data[body + message.size:pos]
+                    yield r[0], data[body + msize:pos]
                 else:
-                    yield topic, Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
-                                         data=data[body + message.size:pos])
+                    cid, seq, log_time, publish_time = munpack(data, body)
+                    yield r[0], Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=publish_time,
+                                        data=data[body + msize:pos])
         elif op == _OP_CHANNEL:
             cid, _schema = struct.unpack_from("<HH", data, body)
             (size,) = struct.unpack_from("<I", data, body + 4)
             channels[cid] = data[body + 8:body + 8 + size].decode("utf-8")
+            count()
+            routes.clear()
         # schemas and unknown records: skipped by their length
+    count()
 
 
 class _StreamReader(StreamReader):
@@ -352,10 +387,13 @@ def read_messages(path: Path, info: PartInfo | None = None, *, topics: set[str] 
 
 
 def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-                 raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
+                 raw: bool = False, summary: Summary | None = None, raw_prefix: str | None = None,
+                 on_samples=None) -> Iterator[list]:
     """The messages of any MCAP file in file order, a chunk's at a time: a list of (topic,
     message) per chunk (one per message outside chunks); ``raw``: (topic, payload bytes), no
-    message objects. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
+    message objects. ``raw_prefix`` and ``on_samples``: the payloads of the topics starting with
+    it are not in the lists but given to ``on_samples({topic: [payload, ...]})``, once per chunk
+    that reads (or message outside chunks), before that chunk's list. Fills ``info`` (metadata, attachments, counts, integrity, damage) as it goes.
 
     Top-level records come from mcap's streaming reader (which yields a chunk only when it is
     complete: what makes a cut part recoverable); the records inside chunks are parsed here, a
@@ -394,7 +432,8 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
                             raise McapError(f"a chunk at offset {start} that the chunk index does not know")
                         try:
                             new: dict[str, int] = {}
-                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known, raw))
+                            sink: dict[str, list[bytes]] | None = {} if on_samples is not None else None
+                            got = list(_chunk_messages(_chunk_bytes(rec), channels, new, topics, known, raw, raw_prefix, sink))
                         except _STREAM_ERRORS as exc:
                             ci = indexed.get(start)
                             damaged = ChunkDamage(path, start, _reason(exc),
@@ -405,6 +444,8 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
                             continue
                         for t, c in new.items():
                             counts[t] = counts.get(t, 0) + c
+                        if sink:
+                            on_samples(sink)
                         if got:
                             yield got
                     elif isinstance(rec, Message):
@@ -412,7 +453,9 @@ def read_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] |
                         if topic is None:
                             continue
                         counts[topic] = counts.get(topic, 0) + 1
-                        if topics is None or topic in topics:
+                        if on_samples is not None and raw_prefix and topic.startswith(raw_prefix):
+                            on_samples({topic: [rec.data]})
+                        elif topics is None or topic in topics:
                             yield [(topic, rec.data if raw else rec)]
                     elif isinstance(rec, Channel):
                         channels[rec.id] = rec.topic
@@ -505,7 +548,8 @@ def iter_part(path: Path, info: PartInfo | None = None, *, topics: set[str] | No
 
 
 def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[str] | None = None,
-                      raw: bool = False, summary: Summary | None = None) -> Iterator[list]:
+                      raw: bool = False, summary: Summary | None = None, raw_prefix: str | None = None,
+                      on_samples=None) -> Iterator[list]:
     """:func:`read_batches` of a carbody part, checked as :func:`iter_part` is."""
     info = info if info is not None else PartInfo(path)
     checked = False
@@ -513,7 +557,8 @@ def iter_part_batches(path: Path, info: PartInfo | None = None, *, topics: set[s
     def session() -> dict[str, str] | None:
         return info.metadata.get(fmt.META_SESSION) or info.untrusted.get(fmt.META_SESSION)
 
-    for item in read_batches(path, info, topics=topics, raw=raw, summary=summary):
+    for item in read_batches(path, info, topics=topics, raw=raw, summary=summary, raw_prefix=raw_prefix,
+                             on_samples=on_samples):
         if not checked and session() is not None:
             fmt.check_format_version(session().get("format_version", "1"), str(path))
             checked = True
@@ -594,9 +639,17 @@ class Loss:
 class Recording:
     """A part or a session. Construction scans every part once (GPS fixes and positions, events,
     metadata); acceleration is streamed on demand by :meth:`blocks`. What damage made it lose
-    is :attr:`loss`."""
+    is :attr:`loss`.
 
-    def __init__(self, path: str | Path):
+    ``keep_samples_bytes`` > 0: the same scan also decodes the acceleration of every channel into
+    :class:`ChannelRun` s and keeps them while they total at most that many bytes, so that
+    :meth:`channel_runs` need not read (decompress, parse) every chunk a second time (the
+    analysis: one pass over the file). Beyond the budget the kept runs are dropped and
+    :meth:`channel_runs` reads the parts again, as without it: memory stays bounded whatever
+    the recording's length. Parts larger on disk than the budget are not kept from the start
+    (their samples, decoded, are at least as large)."""
+
+    def __init__(self, path: str | Path, *, keep_samples_bytes: int = 0):
         self.path = Path(path)
         self.parts: list[PartInfo] = []
         self.fixes: list[FixRecord] = []
@@ -606,22 +659,31 @@ class Recording:
         small = {fmt.TOPIC_VELOCITY, fmt.TOPIC_EVENT, fmt.TOPIC_FIX}
         unknown_kinds = 0
         undecodable: dict[str, int] = {}
-        for p in part_paths(path):
+        # channel -> its runs in sample order across parts (None: not kept, read again)
+        paths = part_paths(path)
+        keep = keep_samples_bytes > 0 and sum(p.stat().st_size for p in paths) <= keep_samples_bytes
+        # channel -> (part index, one chunk's payloads of it) in file order; decoded by channel_runs
+        # with that part's scaling (a part's channel record may come after its first chunks)
+        self._kept: dict[str, list[tuple[int, list[bytes]]] | None] | None = {} if keep else None
+        self._kept_bytes, self._keep_budget = 0, keep_samples_bytes
+        for p in paths:
             info = PartInfo(p)
-            for topic, msg in iter_part(p, info, topics=small):
-                try:
-                    if topic == fmt.TOPIC_VELOCITY:
-                        self.fixes.append(decode_fix(msg))
-                    elif topic == fmt.TOPIC_FIX:
-                        self.positions.append(decode_position(msg))
-                    else:
-                        ev = decode_event(msg)
-                        if ev is None:
-                            unknown_kinds += 1
+            on_samples = functools.partial(self._keep, len(self.parts)) if self._kept is not None else None
+            for batch in iter_part_batches(p, info, topics=small, raw_prefix=fmt.ACCEL_TOPIC_PREFIX, on_samples=on_samples):
+                for topic, msg in batch:
+                    try:
+                        if topic == fmt.TOPIC_VELOCITY:
+                            self.fixes.append(decode_fix(msg))
+                        elif topic == fmt.TOPIC_FIX:
+                            self.positions.append(decode_position(msg))
                         else:
-                            self.events.append(ev)
-                except Exception:  # noqa: BLE001 - a message that does not decode (a writer without chunk CRCs)
-                    undecodable[topic] = undecodable.get(topic, 0) + 1
+                            ev = decode_event(msg)
+                            if ev is None:
+                                unknown_kinds += 1
+                            else:
+                                self.events.append(ev)
+                    except Exception:  # noqa: BLE001 - a message that does not decode (a writer without chunk CRCs)
+                        undecodable[topic] = undecodable.get(topic, 0) + 1
             self.parts.append(info)
         for topic, n in undecodable.items():
             self.notes.append(f"{n} message(s) on {topic} that do not decode skipped")
@@ -641,6 +703,26 @@ class Recording:
         self.loss = self._loss(trust_notes)
         for w in self.loss.warnings:
             log.warning("%s", w)
+
+    def _keep(self, part: int, per_topic: dict[str, list[bytes]]) -> None:
+        """A chunk's acceleration messages of part ``part``, kept per channel (undecoded: :meth:`channel_runs`
+        decodes them with the part's scaling) while within the budget; beyond it nothing is kept
+        (read again later)."""
+        kept = self._kept
+        if kept is None:
+            return
+        got = 0
+        skip = len(fmt.ACCEL_TOPIC_PREFIX)
+        for topic, payloads in per_topic.items():
+            runs = kept.setdefault(topic[skip:], [])
+            if runs is None:
+                continue
+            runs.append((part, payloads))
+            got += sum(map(len, payloads))  # about the decoded float32 samples' size (4 B per sample either way)
+        self._kept_bytes += got
+        if self._kept_bytes > self._keep_budget:  # over budget: read again later, as without keeping
+            log.debug("%s: acceleration over %d bytes: not kept", self.path, self._keep_budget)
+            self._kept = None
 
     def _resolve_untrusted(self) -> list[str]:
         """Metadata that failed its check is not used: an intact copy from another part of the
@@ -814,7 +896,20 @@ class Recording:
     def channel_runs(self, channel: str) -> Iterator[ChannelRun]:
         """The samples of one channel in sample order, across parts, in bulk: a
         :class:`ChannelRun` per chunk (more where the blocks of a chunk are not contiguous).
-        The same samples, indices and times as :meth:`blocks`, without an object per block."""
+        The same samples, indices and times as :meth:`blocks`, without an object per block.
+        Runs kept by the construction's scan (``keep_samples_bytes``) are given out by the first
+        call and let go; a later call reads the parts again."""
+        kept = self._kept.get(channel, []) if self._kept is not None else None
+        if kept is not None:  # kept by the construction's scan (keep_samples_bytes): given out once,
+            self._kept[channel] = None  # each chunk let go as it is decoded (a second reading reads the parts)
+            scalings: dict[int, fmt.Scaling | None] = {}
+            kept.reverse()
+            while kept:
+                part, payloads = kept.pop()
+                if part not in scalings:
+                    scalings[part] = self.scaling(channel, self.parts[part])
+                yield from _runs(channel, payloads, scalings[part])
+            return
         topic = fmt.accel_topic(channel)
         for p in self.parts:
             scaling = self.scaling(channel, p)

@@ -118,9 +118,9 @@ def _cross_kernels(nu: np.ndarray, lags: int = 3) -> list[np.ndarray]:
 def welch_overlap_correlation(nperseg: int) -> float:
     """Correlation of the periodograms of two Hann segments overlapping by half (flat spectrum):
     (Σ w[n] w[n + N/2])² / (Σ w²)² over the overlap = (1/6)² = 1/36 (Welch 1967)."""
-    from scipy import signal
+    from processing.analysis.dsp import hann_periodic
 
-    w = signal.get_window("hann", nperseg)
+    w = hann_periodic(nperseg)
     hop = nperseg - nperseg // 2
     return float((np.dot(w[hop:], w[:nperseg - hop]) / np.dot(w, w)) ** 2)
 
@@ -186,8 +186,9 @@ class LongSegments:
     starts a new run. Memory: one segment."""
 
     def __init__(self, fs: float, segment_s: float, fmax_hz: float):
-        from scipy import signal
-
+        # processing.analysis.dsp, not scipy.signal: the same filter (tested against kaiserord,
+        # firwin, upfirdn) without scipy.signal's import on every analysis (issue 25)
+        from processing.analysis import dsp
         from processing.analysis.spectra import _hann
 
         self.fs_in = float(fs)
@@ -196,9 +197,9 @@ class LongSegments:
         self.fir = np.array([1.0])
         if self.q > 1:
             width = (self.fs - 2.0 * fmax_hz) / (self.fs_in / 2)  # pass to fmax, stop where aliases reach fmax
-            numtaps, beta = signal.kaiserord(80.0, width)
+            numtaps, beta = dsp.kaiserord(80.0, width)
             numtaps |= 1  # odd: linear phase, integer delay
-            self.fir = signal.firwin(numtaps, self.fs / 2, window=("kaiser", beta), fs=self.fs_in)
+            self.fir = dsp.firwin_kaiser_lowpass(numtaps, self.fs / 2, beta, self.fs_in)
         self.nperseg = int(round(segment_s * self.fs))  # (decimated: a short FFT of any length is fast)
         self.hop = self.nperseg - self.nperseg // 2
         self.win, s2 = _hann(self.nperseg)
@@ -234,7 +235,7 @@ class LongSegments:
         len(fir) − 1 samples of a run: the filter settling)."""
         if self.q == 1:
             return x
-        from scipy import signal
+        from processing.analysis.dsp import fir_decimate
 
         xx = np.concatenate([self._tail, x]) if len(self._tail) else x
         # xx[0] is on a multiple of q; output i (at xx index i q) needs xx[i q − len(fir) + 1 … i q]
@@ -243,7 +244,7 @@ class LongSegments:
         if i_max < i0:
             self._tail = xx
             return np.zeros(0)
-        out = signal.upfirdn(self.fir, xx, 1, self.q)[i0:i_max + 1]
+        out = fir_decimate(self.fir, xx, self.q, i0, i_max)
         self._tail = xx[(i_max + 1 - i0) * self.q:]  # the next output is then again the i0-th
         return out
 
@@ -769,9 +770,9 @@ def quantile90(dof: int | None) -> float:
     """Two-sided 90 % quantile: Student's t with ``dof`` degrees of freedom, normal for None."""
     if dof is None:
         return Z90
-    from scipy import stats
+    from processing.analysis.dsp import t_quantile
 
-    return float(stats.t.ppf(0.95, max(int(dof), 1)))
+    return t_quantile(0.95, max(int(dof), 1))
 
 
 def intervals90(fit: "FitResult", j: int) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
