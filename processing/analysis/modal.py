@@ -966,16 +966,20 @@ REASONS.update({
 
 def identify_ssi(runs: list[np.ndarray], fs: float, bands: list[tuple[float, float]], labels: list[str],
                  speeds: list[list[float | None]] | None, channels: tuple[str, ...], sequences: int,
-                 df: float = 0.1) -> tuple[list[Mode], list[dict], dict]:
+                 df: float = 0.1, wheel_diameter_m: float | None = None,
+                 fixed_lines_hz: tuple[float, ...] | None = None) -> tuple[list[Mode], list[dict], dict]:
     """The modes of the configured bands by SSI-cov on the decimated runs (processing.analysis.ssi),
-    as :class:`Mode`; also the lines found and a summary. Never raises: an unexpected failure
+    as :class:`Mode`; also the lines found and a summary (which records the wheel diameter and
+    fixed lines used; None: ssi's defaults). Never raises: an unexpected failure
     gives every mode ``fit_failed`` (and is logged)."""
     import logging
 
     from processing.analysis import ssi
 
+    d_m = ssi.WHEEL_DIAMETER_M if wheel_diameter_m is None else float(wheel_diameter_m)
+    fixed = ssi.FIXED_LINES_HZ if fixed_lines_hz is None else tuple(float(v) for v in fixed_lines_hz)
     try:
-        sm, lines, blocks = ssi.identify_session(runs, fs, bands, speeds)
+        sm, lines, blocks = ssi.identify_session(runs, fs, bands, speeds, d_m, fixed)
     except Exception:  # never lose the session's analysis to the identification
         logging.getLogger(__name__).exception("SSI-cov identification failed")
         return [Mode(lab, band, None, None, None, None, False, "fit_failed", SSI_METHOD, channels, "configured band",
@@ -992,5 +996,5 @@ def identify_ssi(runs: list[np.ndarray], fs: float, bands: list[tuple[float, flo
                                                            band, df)
         modes.append(mode)
     summary = {"blocks": len(blocks), "blocks_identified": {lab: m.blocks for lab, m in zip(labels, sm)},
-               "sample_rate_hz": fs}
+               "sample_rate_hz": fs, "wheel_diameter_m": d_m, "fixed_lines_hz": list(fixed)}
     return modes, lines, summary

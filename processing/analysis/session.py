@@ -96,11 +96,18 @@ class AnalysisConfig:
     # Length of the carbody (m) for naming modes by their shape along it
     # (processing.analysis.naming): 26.4 m, the UIC-X coach of the thesis's vehicle (an input).
     carbody_length_m: float = 26.4
+    # Wheel diameter (m) for the wheel-rotation orders k·V/(πD) that the session modal
+    # identification treats as lines: 0.92 m, a new UIC coach wheel (~0.84 m at the wear limit)
+    # [ASSUMPTION: the recording does not carry it; set the vehicle's].
+    wheel_diameter_m: float = 0.92
+    # Fixed lines (Hz) that are never modes: 16.7 Hz traction supply, 50 Hz mains, 100 Hz
+    # (rectified mains); add converter lines of the vehicle [ASSUMPTION].
+    fixed_lines_hz: tuple[float, ...] = (16.7, 50.0, 100.0)
     timezone: str = ""  # IANA zone of the report's local times ("" = the analysing machine's)
 
     def __post_init__(self) -> None:
         # Sequences given as lists (TOML, JSON) are kept as tuples: the config stays hashable.
-        for name in ("bounce_band_hz", "bending_band_hz", "rms_band_hz", "bin_edges_kmh", "exclude_markers"):
+        for name in ("bounce_band_hz", "bending_band_hz", "rms_band_hz", "bin_edges_kmh", "exclude_markers", "fixed_lines_hz"):
             v = getattr(self, name)
             if isinstance(v, list):
                 object.__setattr__(self, name, tuple(v))
@@ -117,7 +124,7 @@ def _validate_config(c: "AnalysisConfig") -> None:
         return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
     for name in ("sequence_s", "df_hz", "psd_max_hz", "bin_width_kmh", "max_speed_gap_s", "max_speed_range_kmh",
-                 "comfort_step_s", "comfort_zone_s", "carbody_length_m"):
+                 "comfort_step_s", "comfort_zone_s", "carbody_length_m", "wheel_diameter_m"):
         v = getattr(c, name)
         if not (finite(v) and v > 0):
             bad(name, "must be a number > 0", v)
@@ -148,6 +155,8 @@ def _validate_config(c: "AnalysisConfig") -> None:
     e = c.bin_edges_kmh
     if e and not (len(e) >= 2 and all(finite(v) for v in e) and all(b > a for a, b in zip(e, e[1:]))):
         bad("bin_edges_kmh", "must be at least two increasing speeds (km/h)", e)
+    if not (isinstance(c.fixed_lines_hz, tuple) and all(finite(v) and v > 0 for v in c.fixed_lines_hz)):
+        bad("fixed_lines_hz", "must be a list of frequencies > 0 (Hz)", c.fixed_lines_hz)
     if c.exclude_markers is not None and not all(isinstance(m, str) and m for m in c.exclude_markers):
         bad("exclude_markers", "must be marker kinds (non-empty strings)", c.exclude_markers)
     if not isinstance(c.channel, str):
@@ -809,7 +818,8 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
         speeds = [[speed_of.get(m) for m in members for _ in range(per_s)] for members in (long_group.series_members or [])]
         modes, lines, summary = modal.identify_ssi(long_group.series, long_group.series_fs,
                                                    [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES), speeds,
-                                                   channels, len(used), cfg.df_hz)
+                                                   channels, len(used), cfg.df_hz, cfg.wheel_diameter_m,
+                                                   cfg.fixed_lines_hz)
         identify_s = time.perf_counter() - t0
         for m in modes:
             m.naming = "configured band (one vertical channel)" if len(channels) == 1 else m.naming

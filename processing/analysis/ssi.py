@@ -46,9 +46,11 @@ LINE_ZETA = 0.002
 LINE_KURTOSIS = 2.2
 #: A group within this relative distance of a wheel order k·V/(πD) is the order, not a mode.
 ORDER_TOL = 0.01
-#: UIC coach wheel, new (920 mm; ~840 mm at the wear limit) [GUESS: not in the recording].
+#: Default wheel diameter for the wheel orders: UIC coach wheel, new (920 mm; ~840 mm at the
+#: wear limit) [ASSUMPTION: not in the recording; AnalysisConfig.wheel_diameter_m overrides it].
 WHEEL_DIAMETER_M = 0.92
-#: Fixed lines (mains, 16.7 Hz traction supply, converters).
+#: Default fixed lines: 16.7 Hz traction supply, 50 Hz mains and its 100 Hz rectifier harmonic
+#: [ASSUMPTION: AnalysisConfig.fixed_lines_hz overrides them, e.g. for converter lines].
 FIXED_LINES_HZ = (16.7, 50.0, 100.0)
 #: Blocks for the batch means: each at least this long, at most MAX_BLOCKS of them.
 BLOCK_MIN_S = 120.0
@@ -199,8 +201,8 @@ def wheel_order(f: float, speed_kmh: float | None, diameter_m: float = WHEEL_DIA
     return k if k >= 1 and abs(f - k * f1) <= ORDER_TOL * f else None
 
 
-def fixed_line(f: float) -> bool:
-    return any(abs(f - fl) <= ORDER_TOL * fl for fl in FIXED_LINES_HZ)
+def fixed_line(f: float, lines_hz: tuple[float, ...] = FIXED_LINES_HZ) -> bool:
+    return any(abs(f - fl) <= ORDER_TOL * fl for fl in lines_hz)
 
 
 @dataclass
@@ -213,9 +215,12 @@ class BlockResult:
 
 
 def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | None, rows: int | None = None,
-                   r: np.ndarray | None = None, near: list[float | None] | None = None) -> BlockResult:
+                   r: np.ndarray | None = None, near: list[float | None] | None = None,
+                   wheel_diameter_m: float = WHEEL_DIAMETER_M,
+                   fixed_lines_hz: tuple[float, ...] = FIXED_LINES_HZ) -> BlockResult:
     """The modes in ``bands`` of one block (SSI-cov, stabilisation, lines excluded); ``r`` its
-    correlations when already computed, ``near`` the session's frequency per band."""
+    correlations when already computed, ``near`` the session's frequency per band; wheel orders
+    k·V/(π·wheel_diameter_m) and ``fixed_lines_hz`` are lines."""
     rows = rows or int(round(LAG_S * fs))
     if y is not None:
         rows = min(rows, max(len(y) // 8, 4))
@@ -238,15 +243,15 @@ def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | No
             continue
         f, z, n, line_f = pick(poles, band, nf)
         for lf in line_f:
-            lines.append((lf, wheel_order(lf, speed_kmh)))
+            lines.append((lf, wheel_order(lf, speed_kmh, wheel_diameter_m)))
         if f is None:
             fs_out.append(None)
             zs.append(None)
             reasons.append("line" if len(line_f) >= 2 else "no_stable_pole")
             continue
-        order = wheel_order(f, speed_kmh)
+        order = wheel_order(f, speed_kmh, wheel_diameter_m)
         why = None
-        if order is not None or fixed_line(f):
+        if order is not None or fixed_line(f, fixed_lines_hz):
             why = "line"
         elif y is not None and kurtosis_at(y, fs, f, z) < LINE_KURTOSIS:
             why = "line"
@@ -288,6 +293,9 @@ class SessionMode:
     reason: str | None
     blocks: int  # blocks where identified
     blocks_total: int
+    #: the delete-one-block replicates (f₋ᵢ, ζ₋ᵢ) and the blocks' weights in the pooled
+    #: correlations (n·r₀), for studies of the interval (not part of the output)
+    replicates: tuple | None = field(default=None, repr=False, compare=False)
 
 
 def batch_means(vals: list[float], log: bool) -> tuple[float, tuple[float, float] | None]:
@@ -348,10 +356,13 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
     sz = math.sqrt((B - 1) / B * float(np.sum((lz - np.mean(lz)) ** 2)) * B / len(fj))
     if not (sf > 0 and sz > 0 and math.isfinite(sf) and math.isfinite(sz)) or q * sz > 5.0:
         return SessionMode(f0, z0, None, None, False, "no_interval", B, nt)
-    return SessionMode(f0, z0, (f0 - q * sf, f0 + q * sf), (z0 * math.exp(-q * sz), z0 * math.exp(q * sz)), True, None, B, nt)
+    rep = (np.array(fj), np.array(zj), w * R[:, 0])
+    return SessionMode(f0, z0, (f0 - q * sf, f0 + q * sf), (z0 * math.exp(-q * sz), z0 * math.exp(q * sz)), True, None, B, nt,
+                       rep)
 
 
 def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list[float | None]] | None = None,
+                     wheel_diameter_m: float = WHEEL_DIAMETER_M, fixed_lines_hz: tuple[float, ...] = FIXED_LINES_HZ,
                      ) -> tuple[list[SessionMode], list[dict], list[BlockResult]]:
     """Identify each band's mode on the decimated runs ``runs`` (fs S/s); ``speeds[j]`` gives
     run j's speed (km/h) per second of samples, or None. Returns the modes, the lines found
@@ -382,13 +393,15 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
     if rs:
         r_all = np.average(rs, axis=0, weights=ns)
         try:
-            session = identify_block(None, fs, bands, None, rows, r=r_all)  # (kurtosis: per block)
+            session = identify_block(None, fs, bands, None, rows, r=r_all,  # (kurtosis: per block)
+                                     wheel_diameter_m=wheel_diameter_m, fixed_lines_hz=fixed_lines_hz)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             session = None
     near: list[float | None] = list(session.f) if session is not None else [None] * nb_bands
     for y, r, v in zip(ys, rs, vs):
         try:
-            results.append(identify_block(y, fs, bands, v, rows, r=r, near=near))
+            results.append(identify_block(y, fs, bands, v, rows, r=r, near=near, wheel_diameter_m=wheel_diameter_m,
+                                          fixed_lines_hz=fixed_lines_hz))
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             results.append(BlockResult([None] * nb_bands, [None] * nb_bands, ["fit_failed"] * nb_bands, v))
     modes = []

@@ -105,3 +105,41 @@ def vehicle_model(seed: int, *, duration_s: float = 1800.0, fs: float = 1000.0, 
         s0 += v * n / fs + 1000.0
         runs.append(np.concatenate(parts))
     return runs, [float(v) for v in speeds_kmh], truth
+
+
+def third(seed: int, *, duration_s: float = 7200.0, fs: float = 1000.0, bounce=(1.3, 0.2), bending=(10.5, 0.012),
+          wheel_d_m: float = 0.84):
+    """(c) A generator the intervals were not designed on: other modes (bounce 1.3 Hz ζ 0.2,
+    bending 10.5 Hz ζ 0.012 — inputs), a track spectrum of the shape A/(Ω² + Ω_c²)
+    (displacement PSD with a corner, ORE B176-like — in velocity a first-order high/low shelf),
+    a continuous speed ramp between plateaus (no constant-speed runs: the speed per second is
+    given), level ∝ V², two channels (mid-carbody and above a bogie, bending phase reversed at
+    −0.6 of its mid amplitude) of which the mid one is returned, 16.7 Hz traction line, worn
+    wheels (840 mm) orders, knocks. Returns (runs, speeds per second, truth)."""
+    rng = np.random.default_rng(seed)
+    n = int(duration_s * fs)
+    t = np.arange(n) / fs
+    # speed profile: random walk between 60 and 200 km/h, smoothed over ~2 min
+    ns = int(duration_s) + 1
+    v_s = np.cumsum(rng.standard_normal(ns)) * 3.0
+    v_s = signal.sosfiltfilt(signal.butter(2, 1 / 120.0, fs=1.0, output="sos"), v_s)
+    v_s = 130.0 + 70.0 * np.tanh((v_s - v_s.mean()) / (3 * v_s.std() + 1e-9))
+    v = np.interp(t, np.arange(ns), v_s) / 3.6
+    # velocity of irregularity: white shaped by a first-order corner at 0.5 Hz·V/(30 m/s), then a second pole at 15 Hz
+    w = rng.standard_normal(n)
+    w = signal.sosfilt(signal.butter(1, [0.3, 15.0], btype="bandpass", fs=fs, output="sos"), w)
+    w = signal.sosfilt(signal.butter(2, 6.0, fs=fs, output="sos"), w) + 0.3 * w
+    level = (v / (130 / 3.6)) ** 2
+    u = w * level
+    fb, ab = _mode_filter(*bounce, fs, base=True)
+    fe, ae = _mode_filter(*bending, fs, base=False)
+    yb = signal.lfilter(fb, ab, u)
+    ye = signal.lfilter(fe, ae, rng.standard_normal(n) * level)  # bending driven by its own (pitch/roll-coupled) input
+    y = 0.05 * yb + 0.004 * ye + 0.003 * rng.standard_normal(n)
+    y += 0.008 * np.sin(2 * math.pi * 16.7 * t + rng.uniform(0, 6.3))
+    phase = 2 * math.pi * np.cumsum(v) / fs / (math.pi * wheel_d_m)
+    for k in (1, 2, 4):
+        y += 0.003 / k * np.sin(k * phase + rng.uniform(0, 6.3))
+    for k0 in rng.integers(0, n - int(fs), size=int(n / fs / 20)):
+        y[k0:k0 + int(0.04 * fs)] += 0.4 * rng.standard_normal() * np.exp(-np.arange(int(0.04 * fs)) / (0.004 * fs))
+    return [y], [list(v_s)], [bounce, bending]

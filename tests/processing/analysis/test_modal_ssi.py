@@ -86,3 +86,35 @@ def test_weak_bending_is_either_not_identified_or_honest():
         assert b.frequency_ci[0] <= 8.45 <= b.frequency_ci[1], b
     else:
         assert b.reason in ("line", "no_stable_pole", "no_interval"), b
+
+
+def test_wheel_diameter_is_configurable_and_moves_the_order():
+    # An 8-min 50 S/s session (4 blocks) at 60 km/h: a random bounce response plus a sinusoid at the first
+    # wheel order of an 840 mm (worn) wheel, 60/3.6/(π·0.84) = 6.316 Hz, in the bending band.
+    # With D = 0.84 m it is listed as wheel order 1; with the new-wheel 0.92 m (order 1 at
+    # 5.77 Hz, 1 % tolerance) it is not an order. A changed fixed line list does the same.
+    fs, v = 50.0, 60.0
+    f_line = v / 3.6 / (math.pi * 0.84)
+    rng = np.random.default_rng(5)
+    n = int(480 * fs)
+    b, a = signal.cont2discrete(([2 * 0.1 * 11.0, 121.0], [1.0, 2 * 0.1 * 11.0, 121.0]), 1 / fs, method="zoh")[:2]
+    y = signal.lfilter(np.ravel(b), np.ravel(a), rng.standard_normal(n)) + 0.05 * rng.standard_normal(n)
+    y += 0.5 * np.sin(2 * math.pi * f_line * np.arange(n) / fs)
+    sp = [[v] * int(n / fs + 1)]
+    assert ssi.WHEEL_DIAMETER_M == 0.92
+    _, worn, summary = modal.identify_ssi([y], fs, BANDS, ["bounce", "bending"], sp, ("c",), 24, wheel_diameter_m=0.84,
+                                          fixed_lines_hz=(16.7,))
+    _, new, _ = ssi.identify_session([y], fs, BANDS, sp, wheel_diameter_m=0.92)
+    assert any(ln["wheel_order"] == 1 for ln in worn), worn
+    assert not any(ln["wheel_order"] == 1 for ln in new), new
+    assert any(ln["frequency_hz"] is not None and abs(ln["frequency_hz"] - f_line) < 0.1 for ln in new), new
+    # what was used is recorded in the identification's summary (the analysis JSON's modal.ssi)
+    assert summary["wheel_diameter_m"] == 0.84 and summary["fixed_lines_hz"] == [16.7]
+    from processing import AnalysisError
+    from processing.analysis.session import AnalysisConfig
+
+    c = AnalysisConfig(wheel_diameter_m=0.84, fixed_lines_hz=[16.7, 50.0])
+    assert c.fixed_lines_hz == (16.7, 50.0)
+    for bad in ({"wheel_diameter_m": 0.0}, {"fixed_lines_hz": [-1.0]}):
+        with pytest.raises(AnalysisError):
+            AnalysisConfig(**bad)
