@@ -52,6 +52,8 @@ WHEEL_DIAMETER_M = 0.92
 #: Default fixed lines: 16.7 Hz traction supply, 50 Hz mains and its 100 Hz rectifier harmonic
 #: [ASSUMPTION: AnalysisConfig.fixed_lines_hz overrides them, e.g. for converter lines].
 FIXED_LINES_HZ = (16.7, 50.0, 100.0)
+#: A line is listed only when found in at least this share of the blocks.
+LINE_MIN_SHARE = 0.5
 #: Blocks for the batch means: each at least this long, at most MAX_BLOCKS of them.
 BLOCK_MIN_S = 120.0
 MAX_BLOCKS = 30
@@ -329,19 +331,23 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
     tot = (R * w[:, None]).sum(axis=0)
     B = len(got)
 
-    def est(key, r):
+    def poles_of(key, r):
         if cache is None or key not in cache:
             poles = ssi_cov(r, fs, rows)
             if cache is not None:
                 cache[key] = poles
-        else:
-            poles = cache[key]
-        f, z, _, _ = pick(poles, band, near)
-        return f, z
+            return poles
+        return cache[key]
 
-    f0, z0 = est(("all",), tot / w.sum())
+    p0 = poles_of(("all",), tot / w.sum())
+    f0, z0, _, _ = pick(p0, band, near)
     if f0 is None or z0 is None:
         return SessionMode(None, None, None, None, False, "no_stable_pole", B, nt)
+
+    def est(key, r):
+        f, z, _, _ = pick(poles_of(key, r), band, near)
+        return f, z
+
     fj, zj = [], []
     for k in range(B):
         fk, zk = est(("without", got[k]), (tot - R[k] * w[k]) / (w.sum() - w[k]))
@@ -430,6 +436,11 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
         for lf, k in br.lines:
             key = (round(lf, 1) if k is None else 0.0, k)
             lines[key] = lines.get(key, 0) + 1
+    # listed only when found in at least LINE_MIN_SHARE of the blocks: a sinusoid is there all the
+    # time, a noise pole that happens to be narrow in one block is not (measured on generator (c),
+    # 2 h: 60 "lines" in the bands, found in 2–28 of 30 blocks, 9.1 and 11.7 Hz in more than half;
+    # the generator's wheel orders move with its continuous speed)
+    need = max(2, math.ceil(LINE_MIN_SHARE * len(results)))
     found = [{"frequency_hz": None if k is not None else lf, "wheel_order": k, "blocks": n}
-             for (lf, k), n in sorted(lines.items(), key=lambda t: -t[1]) if n >= 2]
+             for (lf, k), n in sorted(lines.items(), key=lambda t: -t[1]) if n >= need]
     return modes, found, results

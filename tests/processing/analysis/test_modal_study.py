@@ -1,6 +1,9 @@
-"""Seed study of the session modal identification (SSI-cov, batch means) on two generators it
-was not built on (tests/processing/analysis/modal_generators.py): bias of f and ζ per generator
-and coverage of the nominal 90 % intervals (docs/analysis.md, "Modes: study"). Long target.
+"""Seed study of the session modal identification (SSI-cov, delete-one-block jackknife) on three
+generators (tests/processing/analysis/modal_generators.py): (a) modal superposition and (b) the
+vehicle-model simulator, 30/60/180 min, and (c) a generator with other modes, another track
+spectrum, a continuous speed profile and worn wheels, 120/180 min, written after the interval
+method was chosen (validation only): bias of f and ζ per generator and coverage of the nominal
+90 % intervals (docs/analysis.md, "Modes: study"). Long target.
 
 Run as a script for the table: ``python tests/processing/analysis/test_modal_study.py [seeds]``.
 """
@@ -25,6 +28,11 @@ Q = 20  # to 50 S/s, as the analysis's long segments decimate a 2 kS/s recording
 
 
 def run(which: str, seed: int, duration_s: float):
+    if which == "third":
+        runs, per_s, truth = gen.third(seed, duration_s=duration_s, fs=FS_GEN)
+        d = [signal.resample_poly(r, 1, Q) for r in runs]
+        modes, lines, _ = ssi.identify_session(d, FS_GEN / Q, BANDS, per_s)
+        return modes, truth
     if which == "superposition":
         runs, sp, truth = gen.superposition(seed, duration_s=duration_s, fs=FS_GEN)
     else:
@@ -36,10 +44,19 @@ def run(which: str, seed: int, duration_s: float):
     return modes, truth
 
 
-def study(seeds: int, durations=(1800.0, 3600.0)):
+#: seeds per generator: 104 intervals per mode; (c) is the costliest (2–3 h each)
+SEEDS = {"superposition": 40, "vehicle_model": 40, "third": 24}
+GENERATORS = ("superposition", "vehicle_model", "third")
+#: session lengths per generator, cycled over the seeds (30–180 min, as issue 22 asks)
+DURATIONS = {"superposition": (1800.0, 3600.0, 1800.0, 10800.0), "vehicle_model": (1800.0, 3600.0, 1800.0, 10800.0),
+             "third": (7200.0, 10800.0)}
+
+
+def study(seeds: dict[str, int]):
     rows = []
-    for which in ("superposition", "vehicle_model"):
-        for k in range(seeds):
+    for which in GENERATORS:
+        durations = DURATIONS[which]
+        for k in range(seeds[which]):
             dur = durations[k % len(durations)]
             modes, truth = run(which, 1000 + k, dur)
             for j, (m, t) in enumerate(zip(modes, truth)):
@@ -50,7 +67,7 @@ def study(seeds: int, durations=(1800.0, 3600.0)):
 def table(rows) -> tuple[str, dict]:
     out = ["| generator | mode | n | identified | bias f (Hz) | bias ζ (%) | f covered | ζ covered |", "|---|---|---|---|---|---|---|---|"]
     stats = {}
-    for which in ("superposition", "vehicle_model"):
+    for which in GENERATORS:
         for j, name in enumerate(("bounce", "bending")):
             sel = [(m, t) for w, jj, m, t in rows if w == which and jj == j]
             ok = [(m, t) for m, t in sel if m.identified]
@@ -78,7 +95,7 @@ def test_study_bias_and_coverage():
     bound (95 %) is not met for ζ: the delete-one-block jackknife is conservative (its variance
     estimate is biased upward, Efron & Stein 1981); measured 96.1 % (bounce) and 98.1 % (bending) over
     103–104 intervals, docs/analysis.md. Asserted: ≤ 99 %, i.e. not uselessly wide."""
-    rows = study(52)  # ≥ 100 identified intervals per mode over the two generators
+    rows = study(SEEDS)  # ≥ 100 identified intervals per mode over the generators
     text, stats = table(rows)
     print(text)
     for (which, name), (n, bf, bz, cf, cz) in stats.items():
@@ -96,6 +113,7 @@ if __name__ == "__main__":
     import time
 
     t0 = time.time()
-    text, _ = table(study(int(sys.argv[1]) if len(sys.argv) > 1 else 10))
+    k = int(sys.argv[1]) if len(sys.argv) > 1 else 10
+    text, _ = table(study({"superposition": k, "vehicle_model": k, "third": max(2, k * 3 // 5)}))
     print(text)
     print(f"{time.time() - t0:.0f} s")
