@@ -174,8 +174,8 @@ def pick(poles: list[Poles], band: tuple[float, float], near: float | None = Non
         if not cand:
             return None, None, 0, lines
         g = min(cand, key=lambda g: abs(float(np.median(st[g, 0])) - near))
-        return float(np.median(st[g, 0])), float(np.median(st[g, 1])), len(g), lines
-    g = max(cand, key=lambda g: float(np.median(st[g, 2])))
+    else:
+        g = max(cand, key=lambda g: float(np.median(st[g, 2])))
     return float(np.median(st[g, 0])), float(np.median(st[g, 1])), len(g), lines
 
 
@@ -339,14 +339,13 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
             return poles
         return cache[key]
 
-    p0 = poles_of(("all",), tot / w.sum())
-    f0, z0, _, _ = pick(p0, band, near)
-    if f0 is None or z0 is None:
-        return SessionMode(None, None, None, None, False, "no_stable_pole", B, nt)
-
     def est(key, r):
         f, z, _, _ = pick(poles_of(key, r), band, near)
         return f, z
+
+    f0, z0 = est(("all",), tot / w.sum())
+    if f0 is None or z0 is None:
+        return SessionMode(None, None, None, None, False, "no_stable_pole", B, nt)
 
     fj, zj = [], []
     for k in range(B):
