@@ -1,8 +1,8 @@
 """Seed study of the session modal identification (SSI-cov, delete-one-block jackknife) on three
 generators (tests/processing/analysis/modal_generators.py): (a) modal superposition and (b) the
 vehicle-model simulator, 30/60/180 min, and (c) a generator with other modes, another track
-spectrum, a continuous speed profile and worn wheels, 120/180 min, written after the interval
-method was chosen (validation only): bias of f and ζ per generator and coverage of the nominal
+spectrum, a continuous speed profile and worn wheels, 120/180 min, written after the estimator
+was fixed (the interval alternatives measured on it were not adopted): bias of f and ζ per generator and coverage of the nominal
 90 % intervals (docs/analysis.md, "Modes: study"). Long target.
 
 Run as a script for the table: ``python tests/processing/analysis/test_modal_study.py [seeds]``.
