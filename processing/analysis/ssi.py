@@ -46,10 +46,14 @@ LINE_ZETA = 0.002
 LINE_KURTOSIS = 2.2
 #: A group within this relative distance of a wheel order k·V/(πD) is the order, not a mode.
 ORDER_TOL = 0.01
-#: UIC coach wheel, new (920 mm; ~840 mm at the wear limit) [GUESS: not in the recording].
+#: Default wheel diameter for the wheel orders: UIC coach wheel, new (920 mm; ~840 mm at the
+#: wear limit) [ASSUMPTION: not in the recording; AnalysisConfig.wheel_diameter_m overrides it].
 WHEEL_DIAMETER_M = 0.92
-#: Fixed lines (mains, 16.7 Hz traction supply, converters).
+#: Default fixed lines: 16.7 Hz traction supply, 50 Hz mains and its 100 Hz rectifier harmonic
+#: [ASSUMPTION: AnalysisConfig.fixed_lines_hz overrides them, e.g. for converter lines].
 FIXED_LINES_HZ = (16.7, 50.0, 100.0)
+#: A line is listed only when found in at least this share of the blocks.
+LINE_MIN_SHARE = 0.5
 #: Blocks for the batch means: each at least this long, at most MAX_BLOCKS of them.
 BLOCK_MIN_S = 120.0
 MAX_BLOCKS = 30
@@ -170,8 +174,8 @@ def pick(poles: list[Poles], band: tuple[float, float], near: float | None = Non
         if not cand:
             return None, None, 0, lines
         g = min(cand, key=lambda g: abs(float(np.median(st[g, 0])) - near))
-        return float(np.median(st[g, 0])), float(np.median(st[g, 1])), len(g), lines
-    g = max(cand, key=lambda g: float(np.median(st[g, 2])))
+    else:
+        g = max(cand, key=lambda g: float(np.median(st[g, 2])))
     return float(np.median(st[g, 0])), float(np.median(st[g, 1])), len(g), lines
 
 
@@ -199,8 +203,8 @@ def wheel_order(f: float, speed_kmh: float | None, diameter_m: float = WHEEL_DIA
     return k if k >= 1 and abs(f - k * f1) <= ORDER_TOL * f else None
 
 
-def fixed_line(f: float) -> bool:
-    return any(abs(f - fl) <= ORDER_TOL * fl for fl in FIXED_LINES_HZ)
+def fixed_line(f: float, lines_hz: tuple[float, ...] = FIXED_LINES_HZ) -> bool:
+    return any(abs(f - fl) <= ORDER_TOL * fl for fl in lines_hz)
 
 
 @dataclass
@@ -213,9 +217,12 @@ class BlockResult:
 
 
 def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | None, rows: int | None = None,
-                   r: np.ndarray | None = None, near: list[float | None] | None = None) -> BlockResult:
+                   r: np.ndarray | None = None, near: list[float | None] | None = None,
+                   wheel_diameter_m: float = WHEEL_DIAMETER_M,
+                   fixed_lines_hz: tuple[float, ...] = FIXED_LINES_HZ) -> BlockResult:
     """The modes in ``bands`` of one block (SSI-cov, stabilisation, lines excluded); ``r`` its
-    correlations when already computed, ``near`` the session's frequency per band."""
+    correlations when already computed, ``near`` the session's frequency per band; wheel orders
+    k·V/(π·wheel_diameter_m) and ``fixed_lines_hz`` are lines."""
     rows = rows or int(round(LAG_S * fs))
     if y is not None:
         rows = min(rows, max(len(y) // 8, 4))
@@ -238,15 +245,15 @@ def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | No
             continue
         f, z, n, line_f = pick(poles, band, nf)
         for lf in line_f:
-            lines.append((lf, wheel_order(lf, speed_kmh)))
+            lines.append((lf, wheel_order(lf, speed_kmh, wheel_diameter_m)))
         if f is None:
             fs_out.append(None)
             zs.append(None)
             reasons.append("line" if len(line_f) >= 2 else "no_stable_pole")
             continue
-        order = wheel_order(f, speed_kmh)
+        order = wheel_order(f, speed_kmh, wheel_diameter_m)
         why = None
-        if order is not None or fixed_line(f):
+        if order is not None or fixed_line(f, fixed_lines_hz):
             why = "line"
         elif y is not None and kurtosis_at(y, fs, f, z) < LINE_KURTOSIS:
             why = "line"
@@ -288,6 +295,9 @@ class SessionMode:
     reason: str | None
     blocks: int  # blocks where identified
     blocks_total: int
+    #: the delete-one-block replicates (f₋ᵢ, ζ₋ᵢ) and the blocks' weights in the pooled
+    #: correlations (n·r₀), for studies of the interval (not part of the output)
+    replicates: tuple | None = field(default=None, repr=False, compare=False)
 
 
 def batch_means(vals: list[float], log: bool) -> tuple[float, tuple[float, float] | None]:
@@ -321,19 +331,22 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
     tot = (R * w[:, None]).sum(axis=0)
     B = len(got)
 
-    def est(key, r):
+    def poles_of(key, r):
         if cache is None or key not in cache:
             poles = ssi_cov(r, fs, rows)
             if cache is not None:
                 cache[key] = poles
-        else:
-            poles = cache[key]
-        f, z, _, _ = pick(poles, band, near)
+            return poles
+        return cache[key]
+
+    def est(key, r):
+        f, z, _, _ = pick(poles_of(key, r), band, near)
         return f, z
 
     f0, z0 = est(("all",), tot / w.sum())
     if f0 is None or z0 is None:
         return SessionMode(None, None, None, None, False, "no_stable_pole", B, nt)
+
     fj, zj = [], []
     for k in range(B):
         fk, zk = est(("without", got[k]), (tot - R[k] * w[k]) / (w.sum() - w[k]))
@@ -348,10 +361,13 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
     sz = math.sqrt((B - 1) / B * float(np.sum((lz - np.mean(lz)) ** 2)) * B / len(fj))
     if not (sf > 0 and sz > 0 and math.isfinite(sf) and math.isfinite(sz)) or q * sz > 5.0:
         return SessionMode(f0, z0, None, None, False, "no_interval", B, nt)
-    return SessionMode(f0, z0, (f0 - q * sf, f0 + q * sf), (z0 * math.exp(-q * sz), z0 * math.exp(q * sz)), True, None, B, nt)
+    rep = (np.array(fj), np.array(zj), w * R[:, 0])
+    return SessionMode(f0, z0, (f0 - q * sf, f0 + q * sf), (z0 * math.exp(-q * sz), z0 * math.exp(q * sz)), True, None, B, nt,
+                       rep)
 
 
 def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list[float | None]] | None = None,
+                     wheel_diameter_m: float = WHEEL_DIAMETER_M, fixed_lines_hz: tuple[float, ...] = FIXED_LINES_HZ,
                      ) -> tuple[list[SessionMode], list[dict], list[BlockResult]]:
     """Identify each band's mode on the decimated runs ``runs`` (fs S/s); ``speeds[j]`` gives
     run j's speed (km/h) per second of samples, or None. Returns the modes, the lines found
@@ -382,13 +398,15 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
     if rs:
         r_all = np.average(rs, axis=0, weights=ns)
         try:
-            session = identify_block(None, fs, bands, None, rows, r=r_all)  # (kurtosis: per block)
+            session = identify_block(None, fs, bands, None, rows, r=r_all,  # (kurtosis: per block)
+                                     wheel_diameter_m=wheel_diameter_m, fixed_lines_hz=fixed_lines_hz)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             session = None
     near: list[float | None] = list(session.f) if session is not None else [None] * nb_bands
     for y, r, v in zip(ys, rs, vs):
         try:
-            results.append(identify_block(y, fs, bands, v, rows, r=r, near=near))
+            results.append(identify_block(y, fs, bands, v, rows, r=r, near=near, wheel_diameter_m=wheel_diameter_m,
+                                          fixed_lines_hz=fixed_lines_hz))
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):
             results.append(BlockResult([None] * nb_bands, [None] * nb_bands, ["fit_failed"] * nb_bands, v))
     modes = []
@@ -417,6 +435,11 @@ def identify_session(runs: list[np.ndarray], fs: float, bands, speeds: list[list
         for lf, k in br.lines:
             key = (round(lf, 1) if k is None else 0.0, k)
             lines[key] = lines.get(key, 0) + 1
+    # listed only when found in at least LINE_MIN_SHARE of the blocks: a sinusoid is there all the
+    # time, a noise pole that happens to be narrow in one block is not (measured on generator (c),
+    # 2 h: 60 "lines" in the bands, found in 2–28 of 30 blocks, 9.1 and 11.7 Hz in more than half;
+    # the generator's wheel orders move with its continuous speed)
+    need = max(2, math.ceil(LINE_MIN_SHARE * len(results)))
     found = [{"frequency_hz": None if k is not None else lf, "wheel_order": k, "blocks": n}
-             for (lf, k), n in sorted(lines.items(), key=lambda t: -t[1]) if n >= 2]
+             for (lf, k), n in sorted(lines.items(), key=lambda t: -t[1]) if n >= need]
     return modes, found, results
