@@ -98,3 +98,25 @@ def t_quantile(p: float, dof: float) -> float:
     from scipy import special
 
     return float(special.stdtrit(dof, p))
+
+
+def bandpass_zero_phase(x: np.ndarray, fs: float, lo: float, hi: float) -> np.ndarray:
+    """``x`` band-passed between ``lo`` and ``hi`` Hz, zero phase, by one FFT: the spectrum is
+    kept in the band with raised-cosine edges a quarter of the band wide on each side, and
+    nothing else (the role of a Butterworth band-pass run forwards and backwards,
+    ``scipy.signal.sosfiltfilt``, without scipy.signal's import; a stationary Gaussian stays
+    Gaussian and a sinusoid in the band a sinusoid, which is what a kurtosis of the band needs)."""
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    if n < 2:
+        return x - x.mean() if n else x
+    spec = np.fft.rfft(x - x.mean())
+    f = np.fft.rfftfreq(n, 1.0 / fs)
+    edge = max((hi - lo) / 4.0, 1e-12)
+    gain = np.zeros_like(f)
+    gain[(f >= lo) & (f <= hi)] = 1.0
+    for a, b, rising in ((lo - edge, lo, True), (hi, hi + edge, False)):
+        sel = (f > a) & (f < b)
+        u = (f[sel] - a) / (b - a)
+        gain[sel] = 0.5 - 0.5 * np.cos(np.pi * (u if rising else 1.0 - u))
+    return np.fft.irfft(spec * gain, n)

@@ -831,14 +831,26 @@ def session_modes(sequences, freqs, cfg: AnalysisConfig, channels: tuple[str, ..
                 "pooled_psd": stack.mean(axis=0), "fit": None, "lines": lines, "ssi": summary,
                 "used_start_indices": [s.start_sample_index for s in used],
                 "spectra": [g.summary() for g in spectra], "long_group": long_group, "identify_s": identify_s}
-        return modes, info
+        if not all(m.reason == "too_few_sequences" for m in modes):
+            return modes, info
+        # Too short for the SSI's blocks (ssi.MIN_BLOCKS of ssi.MIN_BLOCK_S): the Whittle fit of the
+        # sequences' spectra below, as before SSI-cov, and the output says so (its intervals are
+        # those of a white-input model: docs/analysis.md, "Modes").
+        ssi_note = (f"too short for SSI-cov ({len(long_group.series)} contiguous run(s)): "
+                    "Whittle fit of the sequences' spectra")
+    else:
+        ssi_note = None
     modes, fit, pooled = modal.identify(freqs, stack, [cfg.bounce_band_hz, cfg.bending_band_hz], list(MODE_NAMES),
                                         cfg.df_hz, min_prominence_db=modal.SESSION_MIN_PROMINENCE_DB, channels=channels,
                                         spectra=spectra or None, segments_per_psd=segments_per_psd)
     identify_s = time.perf_counter() - t0
     for m in modes:
         m.naming = "configured band (one vertical channel)" if len(channels) == 1 else m.naming
-    info = {"method": modal.METHOD, "sequences_used": len(used), "duration_used_s": float(sum(s.duration_s for s in used)),
+        if ssi_note is not None and m.identified and m.damping_note is None:
+            m.damping_note = ("short session: Whittle fit, whose intervals assume a white excitation and are too narrow "
+                              "under a train's (docs/analysis.md, \"Modes\")")
+    info = {"method": modal.METHOD if ssi_note is None else f"{modal.METHOD} ({ssi_note})", "sequences_used": len(used),
+            "duration_used_s": float(sum(s.duration_s for s in used)),
             "excluded_flags": list(MODAL_EXCLUDED_FLAGS) if not cfg.include_flagged else [],
             "naming": modes[0].naming if modes else "", "reasons": dict(modal.REASONS),
             "min_prominence_db": cfg.min_prominence_db,
@@ -1158,7 +1170,9 @@ def format_table(a: Analysis) -> str:
             z = "ζ not resolved" if m.damping_ratio is None else (
                 f"ζ {m.damping_ratio:.4f}" + (f" [{m.damping_ratio_ci[0]:.4f}, {m.damping_ratio_ci[1]:.4f}]" if m.damping_ratio_ci else ""))
             ci = f" [{m.frequency_ci[0]:.3f}, {m.frequency_ci[1]:.3f}]" if m.frequency_ci else ""
-            lines.append(f"mode {m.name}: {m.frequency_hz:.3f} Hz{ci}, {z} (90 % intervals; {m.sequences} sequences; named by {m.naming})")
+            note = f"; {m.damping_note}" if m.damping_note else ""
+            lines.append(f"mode {m.name}: {m.frequency_hz:.3f} Hz{ci}, {z} (90 % intervals; {m.sequences} sequences; "
+                         f"named by {m.naming}{note})")
         else:
             lines.append(f"mode {m.name}: not identified ({m.reason}) in {m.band_hz[0]:g}–{m.band_hz[1]:g} Hz")
     lines.append("")

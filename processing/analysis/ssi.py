@@ -182,14 +182,13 @@ def pick(poles: list[Poles], band: tuple[float, float], near: float | None = Non
 def kurtosis_at(y: np.ndarray, fs: float, f0: float, zeta: float) -> float:
     """Kurtosis of ``y`` band-passed around f0 (±max(2 ζ f0, 0.05 f0)): 1.5 for a sinusoid, 3 for
     a Gaussian random response."""
-    from scipy import signal
+    from processing.analysis.dsp import bandpass_zero_phase
 
     hw = max(2.0 * zeta * f0, 0.05 * f0)
     lo, hi = max(f0 - hw, 0.05), min(f0 + hw, 0.49 * fs)
     if hi <= lo:
         return 3.0
-    sos = signal.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
-    x = signal.sosfiltfilt(sos, y)
+    x = bandpass_zero_phase(y, fs, lo, hi)  # not scipy.signal: its import is 0.4 s of every analysis
     m2 = float(np.mean(x * x))
     return float(np.mean(x ** 4) / (m2 * m2)) if m2 > 0 else 3.0
 
@@ -301,7 +300,7 @@ class SessionMode:
 
 
 def batch_means(vals: list[float], log: bool) -> tuple[float, tuple[float, float] | None]:
-    from scipy import stats
+    from processing.analysis.dsp import t_quantile
 
     v = np.log(vals) if log else np.asarray(vals, float)
     m = float(np.mean(v))
@@ -309,7 +308,7 @@ def batch_means(vals: list[float], log: bool) -> tuple[float, tuple[float, float
     if b < 2:
         return (math.exp(m) if log else m), None
     s = float(np.std(v, ddof=1))
-    h = float(stats.t.ppf(0.95, b - 1)) * s / math.sqrt(b)
+    h = t_quantile(0.95, b - 1) * s / math.sqrt(b)
     if not (math.isfinite(h) and h > 0):
         return (math.exp(m) if log else m), None
     if log:
@@ -324,7 +323,7 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
     the pooled correlations, which are means over independent blocks): var = (B−1)/B Σ(θ₋ᵢ − θ̄)²,
     Student t with B − 1 dof (Efron & Stein 1981; batch means over blocks). ``cache`` shares
     the replicates' poles between the bands (same blocks, same correlations)."""
-    from scipy import stats
+    from processing.analysis.dsp import t_quantile
 
     R = np.array([rs[k] for k in got])
     w = np.array([ns[k] for k in got], float)
@@ -355,7 +354,7 @@ def _pooled_jackknife(rs, ns, got: list[int], fs: float, band, rows: int, near: 
             zj.append(zk)
     if len(fj) < max(MIN_BLOCKS, B - 1):  # a replicate that loses the mode: the estimate is not stable
         return SessionMode(f0, z0, None, None, False, "no_interval", B, nt)
-    q = float(stats.t.ppf(0.95, B - 1))
+    q = t_quantile(0.95, B - 1)
     sf = math.sqrt((B - 1) / B * float(np.sum((np.array(fj) - np.mean(fj)) ** 2)) * B / len(fj))
     lz = np.log(zj)
     sz = math.sqrt((B - 1) / B * float(np.sum((lz - np.mean(lz)) ** 2)) * B / len(fj))

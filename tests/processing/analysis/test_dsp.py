@@ -64,3 +64,17 @@ def test_welch_psd_equals_scipy_welch():
     fm, pm = welch_psd_many(np.vstack([x, 2 * x]), fs, 0.1, 40.0)
     keep = len(fm)
     assert np.max(np.abs(pm[1] - 4 * p_ref[:keep])) <= 1e-12 * 4 * np.max(p_ref)
+
+
+def test_zero_phase_band_pass_keeps_the_band_and_its_phase():
+    """A tone in the band comes out as it went in (amplitude and phase), one outside is removed,
+    and white noise keeps the band's share of its variance (the kept bandwidth / Nyquist)."""
+    fs, n = 50.0, 50 * 600
+    t = np.arange(n) / fs
+    inside, outside = np.sin(2 * np.pi * 7.0 * t + 0.3), np.sin(2 * np.pi * 12.0 * t)
+    y = dsp.bandpass_zero_phase(inside + outside, fs, 6.5, 7.5)
+    np.testing.assert_allclose(y, inside, atol=1e-9)
+    noise = np.random.default_rng(3).standard_normal(n)
+    kept = dsp.bandpass_zero_phase(noise, fs, 5.0, 9.0)
+    # flat gain over 4 Hz plus two raised-cosine edges of 1 Hz (each worth 0.375 Hz in power): 4.75 of 25 Hz
+    assert np.var(kept) == pytest.approx(4.75 / 25.0, rel=0.05)
