@@ -38,15 +38,30 @@ def _record(server, cfg, out, seconds, backoff=(0.0, 0.2)):
     return Recorder(cfg, out, src, None).run(duration_s=seconds)
 
 
-def _assert_goes_on(rec, server, closing, seconds):
+def _device(server, first, n):
+    return server.expected_samples(first, n, 2, RATE)[0].astype(np.float32)
+
+
+def _assert_goes_on(rec, server, closing, seconds, tol_samples=0):
+    """The run closed cleanly, the clock went on, and every block holds the device's samples bit
+    for bit. Before the first gap at the device's own indices; after each gap at one offset for
+    all its blocks, within ``tol_samples`` (0 where the gap's count is the driver's exact one; the
+    recovery's estimated count, after a restarted task, is asserted within that tolerance)."""
     assert closing["exit_status"] == "success", closing["reason"]
     assert not [e for e in rec.events if e.kind == "ERROR"], [e.message for e in rec.events if e.kind == "ERROR"]
     blocks = list(rec.blocks("ch0"))
     last = max(b.first_sample_index + len(b.samples) for b in blocks)
     assert last >= seconds * RATE * 0.95  # the sample clock went on to the planned end
+    ends = sorted(g.sample_index + g.lost_samples for g in rec.gaps())
+    offset = 0
     for b in blocks:
-        want = server.expected_samples(b.first_sample_index, len(b.samples), 2, RATE)[0].astype(np.float32)
-        assert np.array_equal(b.samples, want), b.first_sample_index
+        if ends and b.first_sample_index >= ends[0]:  # the first block after a gap: find its offset
+            ends.pop(0)
+            found = [d for d in range(-tol_samples, tol_samples + 1)
+                     if np.array_equal(b.samples, _device(server, b.first_sample_index + d, len(b.samples)))]
+            assert len(found) == 1, (b.first_sample_index, found)
+            offset = found[0]
+        assert np.array_equal(b.samples, _device(server, b.first_sample_index + offset, len(b.samples))), b.first_sample_index
 
 
 def test_device_gone_during_the_skip_past_an_overwrite_goes_to_the_recovery(fake_server, ni, tmp_path):
@@ -62,7 +77,7 @@ def test_device_gone_during_the_skip_past_an_overwrite_goes_to_the_recovery(fake
     gap = rec.gaps()[0]
     true_first_after = next(first for first, _ in server.delivered if first > gap.sample_index)
     assert abs(gap.lost_samples - (true_first_after - gap.sample_index)) <= 0.02 * RATE
-    _assert_goes_on(rec, server, closing, 5.0)
+    _assert_goes_on(rec, server, closing, 5.0, tol_samples=int(0.02 * RATE))
 
 
 def test_a_second_overwrite_during_the_skip_is_skipped_again_with_the_exact_count(fake_server, ni, tmp_path):
