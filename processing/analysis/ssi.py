@@ -44,8 +44,12 @@ LINE_ZETA = 0.002
 #: Kurtosis of the band-passed signal below which the group is a sinusoid (1.5) rather than
 #: a random response (3).
 LINE_KURTOSIS = 2.2
-#: A group within this relative distance of a wheel order k·V/(πD) is the order, not a mode.
+#: A group within this relative distance of a wheel order k·V/(πD) is the order, not a mode,
+#: when its ζ is at most ORDER_LINE_ZETA: a line estimated from a short noisy block keeps a
+#: little bandwidth, while a carbody mode that the order crosses at one speed (the bending at
+#: 8.45 Hz meets the first order of 0.92-m wheels at 88 km/h) stays broad (ζ 0.02–0.03 here).
 ORDER_TOL = 0.01
+ORDER_LINE_ZETA = 0.005
 #: Default wheel diameter for the wheel orders: UIC coach wheel, new (920 mm; ~840 mm at the
 #: wear limit) [ASSUMPTION: not in the recording; AnalysisConfig.wheel_diameter_m overrides it].
 WHEEL_DIAMETER_M = 0.92
@@ -150,10 +154,11 @@ def pick(poles: list[Poles], band: tuple[float, float], near: float | None = Non
             k = int(np.argmin(np.abs(prev.f - f)))
             if abs(prev.f[k] - f) > STAB_DF * f:
                 continue
-            if z <= LINE_ZETA:  # a line: stable in f, no bandwidth
-                if prev.z[k] <= LINE_ZETA:
-                    lines.append(float(f))
+            if abs(z) <= LINE_ZETA and abs(prev.z[k]) <= LINE_ZETA:  # a line: stable in f, no bandwidth
+                lines.append(float(f))  # (its ζ estimate on either side of 0)
                 continue
+            if z <= LINE_ZETA:  # a line at one order only, or a spurious pole of negative ζ: neither
+                continue        # (counting negative-ζ poles as lines turned a real bending into "line")
             if z < ZETA_MAX and abs(prev.z[k] - z) <= STAB_DZ * z:
                 stable.append((float(f), float(z), float(w)))
     if not stable:
@@ -252,8 +257,8 @@ def identify_block(y: np.ndarray | None, fs: float, bands, speed_kmh: float | No
             continue
         order = wheel_order(f, speed_kmh, wheel_diameter_m)
         why = None
-        if order is not None or fixed_line(f, fixed_lines_hz):
-            why = "line"
+        if (order is not None or fixed_line(f, fixed_lines_hz)) and z <= ORDER_LINE_ZETA:
+            why = "line"  # on a wheel order or fixed line and narrow: the line (a broad pole there is a mode)
         elif y is not None and kurtosis_at(y, fs, f, z) < LINE_KURTOSIS:
             why = "line"
         if why:

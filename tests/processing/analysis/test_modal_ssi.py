@@ -118,3 +118,23 @@ def test_wheel_diameter_is_configurable_and_moves_the_order():
     for bad in ({"wheel_diameter_m": 0.0}, {"fixed_lines_hz": [-1.0]}):
         with pytest.raises(AnalysisError):
             AnalysisConfig(**bad)
+
+
+def test_a_broad_mode_on_a_wheel_order_is_the_mode_and_a_sinusoid_there_the_line():
+    """At 88 km/h the first order of 0.92-m wheels is 8.457 Hz, on the bending: a block whose
+    bending (ζ 0.03, white input) sits there keeps it (it was called a line, and a 10-minute
+    two-channel session lost its bending); a pure tone at that frequency is the line, listed as
+    order 1 and never taken for the mode (what else the block's band holds is not asserted here)."""
+    fs, speed = 50.0, 88.0
+    order_hz = speed / 3.6 / (math.pi * 0.92)
+    y = modal.synthetic_modal_response(fs, 150.0, [(1.75, 0.10, 1.0), (order_hz * 1.002, 0.03, 0.4)], seed=5,
+                                       noise_rms=0.01)
+    got = ssi.identify_block(y, fs, BANDS, speed)
+    assert got.reasons == [None, None], got
+    assert abs(got.f[1] - order_hz * 1.002) < 0.1 and 0.015 < got.z[1] < 0.06, got
+    t = np.arange(int(150 * fs)) / fs
+    tone = modal.synthetic_modal_response(fs, 150.0, [(1.75, 0.10, 1.0)], seed=6, noise_rms=0.01) \
+        + 0.4 * np.sin(2 * math.pi * order_hz * t)
+    got = ssi.identify_block(tone, fs, BANDS, speed)
+    assert any(abs(f - order_hz) < 0.01 and k == 1 for f, k in got.lines), got.lines  # listed as order 1
+    assert got.f[1] is None or abs(got.f[1] - order_hz) > 0.05 * order_hz, got  # and never the bending
