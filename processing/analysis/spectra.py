@@ -37,40 +37,17 @@ def _hann(n: int) -> tuple[np.ndarray, float]:
     return w
 
 
-def welch_psd(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Welch PSD with segments of 1/df_hz seconds (Hann, 50 % overlap, constant detrend per
-    segment), optionally cut at fmax: numerically what ``scipy.signal.welch(x, fs, 'hann',
-    nperseg, nperseg // 2, detrend='constant', scaling='density')`` gives, computed with one
-    batched real FFT of the segments (about 5× faster for 20-s sequences)."""
-    x = np.asarray(x, dtype=np.float64)
+def _segment_spectra(x2: np.ndarray, fs: float, df_hz: float, fmax_hz: float | None):
+    """The Welch segments' spectra of every row of ``x2`` (rows × n samples): segments of
+    1/df_hz seconds at 50 % overlap, constant detrend, periodic Hann, one batched real FFT.
+    Returns the kept frequencies, X (rows, segments, kept bins), the window's Σw² and the bin
+    below which a one-sided density is doubled (all but DC, and Nyquist for an even segment when
+    kept): what :func:`welch_psd`, :func:`welch_psd_many` and :func:`welch_csd_matrix` share."""
     nperseg = int(round(fs / df_hz))
-    if len(x) < nperseg:
-        raise ValueError(f"{len(x)} samples are fewer than one Welch segment ({nperseg} for Δf = {df_hz:g} Hz)")
+    if x2.shape[1] < nperseg:
+        raise ValueError(f"{x2.shape[1]} samples are fewer than one Welch segment ({nperseg} for Δf = {df_hz:g} Hz)")
     step = nperseg - nperseg // 2
-    seg = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
-    win, s2 = _hann(nperseg)
-    nfreq = nperseg // 2 + 1
-    f = np.arange(nfreq) * (fs / nperseg)
-    keep = nfreq if fmax_hz is None else int(np.searchsorted(f, fmax_hz, side="right"))
-    X = scipy.fft.rfft((seg - seg.mean(axis=1, keepdims=True)) * win, axis=1)[:, :keep]
-    p = np.mean(X.real**2 + X.imag**2, axis=0) / (fs * s2)
-    # one-sided: double all but DC (and Nyquist, for an even segment, when kept)
-    last = keep if (nperseg % 2 or keep < nfreq) else keep - 1
-    p[1:last] *= 2.0
-    return f[:keep], p
-
-
-def welch_psd_many(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`welch_psd` of every row of ``x`` (n_sequences × n samples) at once: one batched
-    real FFT of all the rows' segments. Row i of the result is what ``welch_psd(x[i], ...)``
-    gives, to rounding: the same operations on the same segments (tests/processing/analysis/
-    test_batched_spectra.py compares them)."""
-    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-    nperseg = int(round(fs / df_hz))
-    if x.shape[1] < nperseg:
-        raise ValueError(f"{x.shape[1]} samples are fewer than one Welch segment ({nperseg} for Δf = {df_hz:g} Hz)")
-    step = nperseg - nperseg // 2
-    seg = np.lib.stride_tricks.sliding_window_view(x, nperseg, axis=1)[:, ::step]  # (rows, nseg, nperseg)
+    seg = np.lib.stride_tricks.sliding_window_view(x2, nperseg, axis=1)[:, ::step]  # (rows, nseg, nperseg)
     win, s2 = _hann(nperseg)
     nfreq = nperseg // 2 + 1
     f = np.arange(nfreq) * (fs / nperseg)
@@ -78,31 +55,40 @@ def welch_psd_many(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = Non
     d = seg - seg.mean(axis=2, keepdims=True)
     d *= win
     X = scipy.fft.rfft(d, axis=2)[:, :, :keep]
-    p = np.mean(X.real**2 + X.imag**2, axis=1) / (fs * s2)
     last = keep if (nperseg % 2 or keep < nfreq) else keep - 1
+    return f[:keep], X, s2, last
+
+
+def welch_psd(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Welch PSD with segments of 1/df_hz seconds (Hann, 50 % overlap, constant detrend per
+    segment), optionally cut at fmax: numerically what ``scipy.signal.welch(x, fs, 'hann',
+    nperseg, nperseg // 2, detrend='constant', scaling='density')`` gives, computed with one
+    batched real FFT of the segments (about 5× faster for 20-s sequences)."""
+    f, X, s2, last = _segment_spectra(np.asarray(x, dtype=np.float64)[None, :], fs, df_hz, fmax_hz)
+    p = np.mean(X[0].real**2 + X[0].imag**2, axis=0) / (fs * s2)
+    p[1:last] *= 2.0
+    return f, p
+
+
+def welch_psd_many(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`welch_psd` of every row of ``x`` (n_sequences × n samples) at once: one batched
+    real FFT of all the rows' segments. Row i of the result is what ``welch_psd(x[i], ...)``
+    gives, to rounding: the same operations on the same segments (tests/processing/analysis/
+    test_batched_spectra.py compares them)."""
+    f, X, s2, last = _segment_spectra(np.atleast_2d(np.asarray(x, dtype=np.float64)), fs, df_hz, fmax_hz)
+    p = np.mean(X.real**2 + X.imag**2, axis=1) / (fs * s2)
     p[:, 1:last] *= 2.0
-    return f[:keep], p
+    return f, p
 
 
 def welch_csd_matrix(x, fs: float, df_hz: float = 0.1, fmax_hz: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cross-spectral density matrix of the rows of ``x`` (n_channels × n samples), Welch
     exactly as :func:`welch_psd` (Hann, 50 % overlap, constant detrend): G[k, i, j] =
     one-sided E[X_i X_j*] in (m/s²)²/Hz, so that G[k, i, i] is channel i's PSD."""
-    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-    nperseg = int(round(fs / df_hz))
-    if x.shape[1] < nperseg:
-        raise ValueError(f"{x.shape[1]} samples are fewer than one Welch segment ({nperseg} for Δf = {df_hz:g} Hz)")
-    step = nperseg - nperseg // 2
-    seg = np.lib.stride_tricks.sliding_window_view(x, nperseg, axis=1)[:, ::step]  # (ch, nseg, nperseg)
-    win, s2 = _hann(nperseg)
-    nfreq = nperseg // 2 + 1
-    f = np.arange(nfreq) * (fs / nperseg)
-    keep = nfreq if fmax_hz is None else int(np.searchsorted(f, fmax_hz, side="right"))
-    X = scipy.fft.rfft((seg - seg.mean(axis=2, keepdims=True)) * win, axis=2)[:, :, :keep]  # (ch, nseg, nf)
+    f, X, s2, last = _segment_spectra(np.atleast_2d(np.asarray(x, dtype=np.float64)), fs, df_hz, fmax_hz)
     G = np.einsum("isk,jsk->kij", X, X.conj()) / (X.shape[1] * fs * s2)
-    last = keep if (nperseg % 2 or keep < nfreq) else keep - 1
     G[1:last] *= 2.0
-    return f[:keep], G
+    return f, G
 
 
 def amplitude_spectrum(psd, df_hz: float, enbw_bins: float = HANN_ENBW_BINS) -> np.ndarray:
